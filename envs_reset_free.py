@@ -1,0 +1,965 @@
+"""The six reset-free environments of IBC (Kim, Cho & Kim, ICML 2023), on today's packages.
+
+Everything the training scripts need to know about a task lives in the task table ``TASKS`` at
+the bottom half of this file: goal maps phi_f / phi_a, success thresholds, horizons, the target
+samples T* = (rho_0,tar, rho_tar) of the curriculum, goal noise and clipping.  The scripts never
+branch on the env id.
+
+Two kinds of env are built for every task, both ``gymnasium.Env`` with a ``Dict`` observation
+``{observation, achieved_goal, desired_goal}``, rewards in {-1, 0} (0 = success),
+``info["is_success"]`` and a batched ``compute_reward`` that agrees with the step reward:
+
+``make_env(env_id)``       the reset-free **training** env.  ``reset()`` is a true reset to
+                           s0 ~ rho_0; the env never ends an attempt by itself and only
+                           signals ``truncated=True`` at the hard-reset horizon (EARL's occasional
+                           resets: 1e5 steps for Fetch, 2e5 for the others).
+                           ``set_goal(goal, mode)`` changes the commanded goal and the goal map
+                           ("forward": object-centric phi_f, "auxiliary": proprioceptive phi_a)
+                           without touching the physics, and returns the new observation whose
+                           achieved goal already belongs to the new mode.
+``make_eval_env(env_id)``  an ordinary episodic **evaluation** env: ``reset()`` draws s0 ~ rho_0
+                           and g_eval, the episode terminates on (forward) success and truncates
+                           at the task's eval horizon.
+
+Goal space.  Goals of both modes live in one vector space of dimension ``task.goal_dim`` =
+max(len(phi_f), len(phi_a)); the shorter map is padded with zeros (only TabletopManipulation,
+where phi_f = (hand, mug) is 4-D and phi_a = hand is 2-D, so an auxiliary goal is
+(hand_x, hand_y, 0, 0)).  Distances are Euclidean over the whole goal vector.
+
+Numbers come from the authors' released code and EARL, as documented in the project's
+``spec/envs.md`` and ``spec/training_loop.md`` (section numbers cited as "spec §x").
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from typing import Optional
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; osmesa/glfw do not work here
+
+import gymnasium as gym  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from gymnasium import spaces  # noqa: E402
+
+MODES = ("forward", "auxiliary")
+RENDER_SIZE = 480
+
+
+# =============================================================================================
+# The task table
+# =============================================================================================
+@dataclass(frozen=True)
+class Task:
+    """Every per-environment fact the IBC scripts use.  One frozen instance per env id."""
+
+    env_id: str
+    observation_dim: int
+    action_dim: int
+    phi_f: tuple  # indices into the observation: the forward (object-centric) goal map
+    phi_a: tuple  # indices into the observation: the auxiliary (proprioceptive) goal map
+    threshold_f: float  # forward success: ||phi_f(s) - g|| <= threshold_f
+    threshold_a: float  # auxiliary success: ||phi_a(s) - g|| <= threshold_a
+    attempt_length: int  # max steps of one forward or auxiliary attempt
+    hard_reset_horizon: int  # steps between true resets of the training env
+    eval_horizon: int  # max steps of an evaluation episode
+    total_timesteps: int  # the paper's training budget
+    num_targets: int  # K of the authors' config: distinct (s0*, g*) pairs in T*
+    # T*: rho_tar as a fixed list of forward goals (cycled to the curriculum size), or None to
+    # draw them from the evaluation goal distribution (Fetch).
+    target_goals: Optional[tuple]
+    # Fetch / maze draw T* once for the whole run; EARL envs redraw rho_0,tar at every update.
+    redraw_targets_each_update: bool
+    init_target_noise: float  # rho_0,tar = rho_0 samples + U(-x, x) on every observation dim
+    init_target_clip: tuple  # ((dims...), low, high) clips applied to rho_0,tar states
+    goal_noise_f: tuple  # std of the Gaussian noise on forward curriculum goals, per goal dim
+    goal_noise_a: tuple  # ... on auxiliary curriculum goals, per goal dim
+    goal_clip_f: tuple  # (low, high) per goal dim for forward goals (+-inf = unclipped)
+    goal_clip_a: tuple  # (low, high) per goal dim for auxiliary goals
+    pool_min_displacement: float  # a forward attempt enters the trajectory pool if phi_f or phi_a moved more
+    plot_dims_f: tuple = (0, 1)  # 2-D projection of forward goals for the curriculum figure
+    plot_dims_a: tuple = (0, 1)  # ... of auxiliary goals
+    description: str = ""
+    _phi_f_idx: np.ndarray = field(init=False, repr=False, compare=False)
+    _phi_a_idx: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "_phi_f_idx", np.asarray(self.phi_f, dtype=np.int64))
+        object.__setattr__(self, "_phi_a_idx", np.asarray(self.phi_a, dtype=np.int64))
+
+    @property
+    def goal_dim(self) -> int:
+        return max(len(self.phi_f), len(self.phi_a))
+
+    # ---- goal maps (batched over leading dims) ------------------------------------------------
+    def _phi(self, obs, idx):
+        obs = np.asarray(obs, dtype=np.float64)
+        out = np.zeros(obs.shape[:-1] + (self.goal_dim,))
+        out[..., : len(idx)] = obs[..., idx]
+        return out
+
+    def phi_f_of(self, obs) -> np.ndarray:
+        """phi_f: observation(s) -> forward goal(s), shape (..., goal_dim)."""
+        return self._phi(obs, self._phi_f_idx)
+
+    def phi_a_of(self, obs) -> np.ndarray:
+        """phi_a: observation(s) -> auxiliary goal(s), zero-padded to goal_dim."""
+        return self._phi(obs, self._phi_a_idx)
+
+    def phi(self, obs, mode: str) -> np.ndarray:
+        return self.phi_f_of(obs) if check_mode(mode) == "forward" else self.phi_a_of(obs)
+
+    def threshold(self, mode: str) -> float:
+        return self.threshold_f if check_mode(mode) == "forward" else self.threshold_a
+
+    def goal_distance(self, achieved_goal, desired_goal) -> np.ndarray:
+        return np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
+
+    def is_success(self, achieved_goal, desired_goal, mode: str) -> np.ndarray:
+        return self.goal_distance(achieved_goal, desired_goal) <= self.threshold(mode)
+
+    def compute_reward(self, achieved_goal, desired_goal, mode: str) -> np.ndarray:
+        """Sparse reward in {-1, 0}: 0 iff the goal is reached under ``mode``'s threshold."""
+        return self.is_success(achieved_goal, desired_goal, mode).astype(np.float64) - 1.0
+
+    def noisy_goal(self, goal, mode: str, rng: np.random.Generator) -> np.ndarray:
+        """Curriculum goal noise N(0, sigma^2) then clipping (spec training_loop §4.4)."""
+        std = np.asarray(self.goal_noise_f if check_mode(mode) == "forward" else self.goal_noise_a)
+        g = np.asarray(goal, dtype=np.float64) + rng.normal(size=np.shape(goal)) * std
+        return self.clip_goal(g, mode)
+
+    def clip_goal(self, goal, mode: str) -> np.ndarray:
+        lo, hi = self.goal_clip_f if check_mode(mode) == "forward" else self.goal_clip_a
+        return np.clip(goal, lo, hi)
+
+    def noisy_initial_states(self, states, rng: np.random.Generator) -> np.ndarray:
+        """rho_0,tar samples: rho_0 observations + U(-noise, noise) per dim, then clipped."""
+        s = np.asarray(states, dtype=np.float64)
+        s = s + rng.uniform(-self.init_target_noise, self.init_target_noise, size=s.shape)
+        for dims, lo, hi in self.init_target_clip:
+            s[..., list(dims)] = np.clip(s[..., list(dims)], lo, hi)
+        return s
+
+
+def check_mode(mode: str) -> str:
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    return mode
+
+
+def get_task(env_id: str) -> Task:
+    """The task table entry of ``env_id``; ValueError naming the valid ids otherwise."""
+    if env_id not in TASKS:
+        raise ValueError(f"unknown env id {env_id!r}; valid ids: {', '.join(TASKS)}")
+    return TASKS[env_id]
+
+
+# =============================================================================================
+# The generic goal-conditioned env: one class for all six tasks, training and evaluation
+# =============================================================================================
+class ResetFreeGoalEnv(gym.Env):
+    """Goal-conditioned env over a task "core" (the physics).
+
+    The core owns the state and exposes ``reset(rng)``, ``step(action)``, ``observation()``,
+    ``sample_eval_goal(rng)``, ``sample_train_goal(rng)``, ``physics_state()`` and
+    ``render(goal, mode)``.  This class adds the goal, the mode (which goal map and threshold
+    apply), rewards, and the episode semantics:
+
+    * ``episodic=False`` (training): never terminates; ``truncated`` only when
+      ``hard_reset_horizon`` steps have passed since the last ``reset()``.
+    * ``episodic=True`` (evaluation): terminates on success, truncates at ``max_episode_steps``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    def __init__(self, task: Task, core, episodic: bool, seed: Optional[int] = None, render_mode=None):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.task = task
+        self.core = core
+        self.episodic = episodic
+        self.render_mode = render_mode
+        self.hard_reset_horizon = task.hard_reset_horizon
+        self.max_episode_steps = task.eval_horizon
+        g = task.goal_dim
+        box = lambda n: spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64)  # noqa: E731
+        self.observation_space = spaces.Dict(
+            {"observation": box(task.observation_dim), "achieved_goal": box(g), "desired_goal": box(g)}
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(task.action_dim,), dtype=np.float32)
+        self.mode = "forward"
+        self.goal = np.zeros(g)
+        self.steps_since_reset = 0
+        self._seed = seed
+        self._has_reset = False
+        if seed is not None:
+            self.action_space.seed(seed)
+
+    # ---- gymnasium API -----------------------------------------------------------------------
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        if seed is None and not self._has_reset:
+            seed = self._seed
+        super().reset(seed=seed)
+        self._has_reset = True
+        self.core.reset(self.np_random)
+        self.mode = "forward"
+        sampler = self.core.sample_eval_goal if self.episodic else self.core.sample_train_goal
+        self.goal = np.asarray(sampler(self.np_random), dtype=np.float64)
+        self.steps_since_reset = 0
+        obs = self._get_obs()
+        return obs, {"is_success": bool(self.task.is_success(obs["achieved_goal"], self.goal, self.mode))}
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
+        if not self._has_reset:
+            raise RuntimeError("call reset() before step()")
+        self.core.step(np.clip(action, -1.0, 1.0))
+        self.steps_since_reset += 1
+        obs = self._get_obs()
+        success = bool(self.task.is_success(obs["achieved_goal"], self.goal, self.mode))
+        reward = 0.0 if success else -1.0
+        if self.episodic:
+            terminated = success
+            truncated = self.steps_since_reset >= self.max_episode_steps
+        else:
+            terminated = False
+            truncated = self.steps_since_reset >= self.hard_reset_horizon
+        info = {"is_success": success, "mode": self.mode}
+        return obs, reward, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return self.core.render(self.goal, self.mode)
+
+    def close(self):
+        self.core.close()
+
+    # ---- goal interface ----------------------------------------------------------------------
+    def set_goal(self, goal, mode: str = "forward") -> dict:
+        """Command a new goal under ``mode``; the physics state is left untouched.
+
+        Returns the observation for the new goal, whose achieved goal is already phi_mode of
+        the current state (no stale slot)."""
+        check_mode(mode)
+        goal = np.asarray(goal, dtype=np.float64)
+        if goal.shape != (self.task.goal_dim,):
+            raise ValueError(
+                f"goal for {self.task.env_id} must have shape ({self.task.goal_dim},), got {goal.shape}"
+            )
+        if not np.isfinite(goal).all():
+            raise ValueError(f"goal must be finite, got {goal}")
+        n_used = len(self.task.phi_f if mode == "forward" else self.task.phi_a)
+        if np.any(goal[n_used:] != 0.0):
+            raise ValueError(
+                f"{mode} goals of {self.task.env_id} use the first {n_used} goal dims; "
+                f"the padding dims {list(range(n_used, self.task.goal_dim))} must be 0, got {goal}"
+            )
+        self.goal = goal.copy()
+        self.mode = mode
+        return self._get_obs()
+
+    def compute_reward(self, achieved_goal, desired_goal, info=None):
+        """Batched sparse reward.  The mode is ``info["mode"]`` (a dict, or a sequence of dicts
+        as gymnasium's HER convention passes), else the env's current mode."""
+        mode = self.mode
+        if isinstance(info, dict) and "mode" in info:
+            mode = info["mode"]
+        elif isinstance(info, (list, tuple, np.ndarray)) and len(info) and isinstance(info[0], dict):
+            modes = {i.get("mode", self.mode) for i in info}
+            if len(modes) != 1:
+                raise ValueError("compute_reward got a batch mixing forward and auxiliary infos")
+            mode = modes.pop()
+        return self.task.compute_reward(achieved_goal, desired_goal, mode)
+
+    def physics_state(self) -> tuple:
+        """Copies of every piece of the simulator state (for tests and debugging)."""
+        return self.core.physics_state()
+
+    def _get_obs(self) -> dict:
+        o = np.asarray(self.core.observation(), dtype=np.float64)
+        return {
+            "observation": o.copy(),
+            "achieved_goal": self.task.phi(o, self.mode),
+            "desired_goal": self.goal.copy(),
+        }
+
+
+def make_env(env_id: str, seed: int = 0, render_mode=None, hard_reset_horizon: Optional[int] = None):
+    """The reset-free training env of ``env_id`` (see the module docstring)."""
+    task = get_task(env_id)
+    env = ResetFreeGoalEnv(task, _CORES[env_id](render_mode), episodic=False, seed=seed, render_mode=render_mode)
+    if hard_reset_horizon is not None:
+        if hard_reset_horizon <= 0:
+            raise ValueError(f"hard_reset_horizon must be positive, got {hard_reset_horizon}")
+        env.hard_reset_horizon = int(hard_reset_horizon)
+    return env
+
+
+def make_eval_env(env_id: str, seed: int = 0, render_mode=None):
+    """The episodic evaluation env of ``env_id``: s0 ~ rho_0, g = g_eval, ends on success."""
+    task = get_task(env_id)
+    return ResetFreeGoalEnv(task, _CORES[env_id](render_mode), episodic=True, seed=seed, render_mode=render_mode)
+
+
+def sample_initial_observations(env_id: str, num: int, seed: int = 0):
+    """``num`` resets of the evaluation env: (observations (num, obs_dim), g_eval goals (num, G)).
+
+    The curriculum's T* is built from these: rho_0,tar from the observations (plus noise,
+    ``Task.noisy_initial_states``) and, where ``Task.target_goals`` is None, rho_tar from the
+    goals (spec training_loop §3.1)."""
+    env = make_eval_env(env_id, seed=seed)
+    obs, goals = [], []
+    for i in range(num):
+        o, _ = env.reset(seed=seed + i)
+        obs.append(o["observation"])
+        goals.append(o["desired_goal"])
+    env.close()
+    return np.asarray(obs), np.asarray(goals)
+
+
+# =============================================================================================
+# Rendering helper for the cores that own a bare mujoco model
+# =============================================================================================
+class _MjRender:
+    def __init__(self, model, camera: str):
+        self.model, self.camera, self.renderer = model, camera, None
+
+    def __call__(self, data):
+        if self.renderer is None:
+            self.renderer = mujoco.Renderer(self.model, RENDER_SIZE, RENDER_SIZE)
+        mujoco.mj_forward(self.model, data)
+        self.renderer.update_scene(data, camera=self.camera)
+        return self.renderer.render().copy()
+
+    def close(self):
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+
+
+# =============================================================================================
+# Fetch Push / Pick&Place "ergodic" (spec envs §2) and Fetch Reach
+# =============================================================================================
+from gymnasium_robotics.envs.fetch.fetch_env import MujocoFetchEnv  # noqa: E402
+from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv  # noqa: E402
+
+import gymnasium_robotics  # noqa: E402
+
+_FETCH_ASSETS = os.path.join(os.path.dirname(gymnasium_robotics.__file__), "envs", "assets")
+
+# block limits, as slide-joint qpos (world = qpos + 0.025): the mujoco-py initial gripper xy +-0.15
+_FETCH_BLOCK_CENTRE = {"push": (1.34786948, 0.74894948), "pick_and_place": (1.34193226, 0.74910037)}
+
+
+def _ergodic_fetch_xml(kind: str) -> str:
+    """The package's push.xml / pick_and_place.xml, made ergodic (spec envs §2.4):
+    the table enlarged in +x, and the block's free joint replaced by three limited slide joints
+    and a ball joint, so the block can never leave its +-0.15 m box or fall off the table."""
+    fetch_dir = os.path.join(_FETCH_ASSETS, "fetch")
+    root = ET.parse(os.path.join(fetch_dir, f"{kind}.xml")).getroot()
+    compiler = root.find("compiler")
+    compiler.set("meshdir", os.path.join(_FETCH_ASSETS, "stls", "fetch"))
+    compiler.set("texturedir", os.path.join(_FETCH_ASSETS, "textures"))
+    for inc in root.iter("include"):  # absolute include paths: the model is loaded from a string
+        inc.set("file", os.path.join(fetch_dir, inc.get("file")))
+    world = root.find("worldbody")
+    table = world.find("body[@name='table0']")
+    table.set("pos", "1.35 0.75 0.2")
+    table.find("geom").set("size", "0.30 0.35 0.2")
+    obj = world.find("body[@name='object0']")
+    free = obj.find("joint")
+    obj.remove(free)
+    cx, cy = _FETCH_BLOCK_CENTRE[kind]
+    ranges = {"x": (cx - 0.15, cx + 0.15), "y": (cy - 0.15, cy + 0.15), "z": (0.0, 1.0)}
+    for i, axis in enumerate("xyz"):
+        j = ET.Element("joint", name=f"object0:joint_p{axis}", type="slide", damping="0.01",
+                       axis=" ".join("1" if a == axis else "0" for a in "xyz"), limited="true",
+                       range="%.8f %.8f" % ranges[axis], solreflimit="0.01 1", solimplimit="0.95 0.99 0.001")
+        obj.insert(i, j)
+    obj.insert(3, ET.Element("joint", name="object0:joint_rxyz", type="ball", damping="0.01"))
+    return ET.tostring(root, encoding="unicode")
+
+
+class ErgodicFetchEnv(MujocoFetchEnv):
+    """gymnasium-robotics' Fetch Push / Pick&Place with the IBC "ergodic" model (spec envs §2.4).
+
+    The block starts at (1.43, 0.76) + U(+-0.025)^2 (slide qpos; world = qpos + 0.025) on the
+    table; goals are the standard Fetch goals around the mujoco-py initial gripper position (the
+    centre of the block's box), so goal square and block square coincide on every MuJoCo
+    version."""
+
+    def __init__(self, kind: str, render_mode=None):
+        self.kind = kind
+        self._xml = _ergodic_fetch_xml(kind)
+        pnp = kind == "pick_and_place"
+        MujocoFetchEnv.__init__(
+            self,
+            model_path=os.path.join(_FETCH_ASSETS, "fetch", f"{kind}.xml"),  # existence check only
+            has_object=True,
+            block_gripper=not pnp,
+            n_substeps=20,
+            gripper_extra_height=0.2 if pnp else 0.0,
+            target_in_the_air=pnp,
+            target_offset=0.0,
+            obj_range=0.15,
+            target_range=0.15,
+            distance_threshold=0.05,
+            initial_qpos={
+                "robot0:slide0": 0.405,
+                "robot0:slide1": 0.48,
+                "robot0:slide2": 0.0,
+                "object0:joint_px": 1.25,
+                "object0:joint_py": 0.53,
+                "object0:joint_pz": 0.4,
+                "object0:joint_rxyz": [1.0, 0.0, 0.0, 0.0],
+            },
+            reward_type="sparse",
+            render_mode=render_mode,
+            width=RENDER_SIZE,
+            height=RENDER_SIZE,
+        )
+        # goal sampling is centred on the block box (the mujoco-py initial gripper xy), spec §7.1
+        self.initial_gripper_xpos[:2] = _FETCH_BLOCK_CENTRE[kind]
+
+    def _initialize_simulation(self):
+        self.model = self._mujoco.MjModel.from_xml_string(self._xml)
+        self.data = self._mujoco.MjData(self.model)
+        self._model_names = self._utils.MujocoModelNames(self.model)
+        self.model.vis.global_.offwidth = self.width
+        self.model.vis.global_.offheight = self.height
+        self._env_setup(initial_qpos=self.initial_qpos)
+        self.initial_time = self.data.time
+        self.initial_qpos = np.copy(self.data.qpos)
+        self.initial_qvel = np.copy(self.data.qvel)
+
+    def _reset_sim(self):
+        self._mujoco.mj_resetData(self.model, self.data)
+        self.data.time = self.initial_time
+        self.data.qpos[:] = self.initial_qpos
+        self.data.qvel[:] = self.initial_qvel
+        xy = np.array([1.43, 0.76]) + self.np_random.uniform(-0.025, 0.025, size=2)
+        self._utils.set_joint_qpos(self.model, self.data, "object0:joint_px", xy[0])
+        self._utils.set_joint_qpos(self.model, self.data, "object0:joint_py", xy[1])
+        self._utils.set_joint_qpos(self.model, self.data, "object0:joint_pz", 0.4)
+        self._utils.set_joint_qpos(self.model, self.data, "object0:joint_rxyz", [1.0, 0.0, 0.0, 0.0])
+        self._mujoco.mj_forward(self.model, self.data)
+        return True
+
+    def block_box_world(self) -> np.ndarray:
+        """(2, 3) world-frame [low, high] of the block centre allowed by the slide limits."""
+        lo, hi = [], []
+        for axis in "xyz":
+            r = self.model.joint(f"object0:joint_p{axis}").range
+            lo.append(r[0] + 0.025)
+            hi.append(r[1] + 0.025)
+        return np.array([lo, hi])
+
+
+class _FetchCore:
+    """Adapter from a gymnasium-robotics Fetch env to the core interface."""
+
+    def __init__(self, fetch_env):
+        self.env = fetch_env
+
+    def reset(self, rng):
+        self.env._np_random = rng
+        while not self.env._reset_sim():
+            pass
+
+    def step(self, action):
+        self.env._set_action(action)
+        self.env._mujoco_step(action)
+        self.env._step_callback()
+
+    def observation(self):
+        return self.env._get_obs()["observation"]
+
+    def sample_eval_goal(self, rng):
+        self.env._np_random = rng
+        return self.env._sample_goal()
+
+    sample_train_goal = sample_eval_goal
+
+    def physics_state(self):
+        d = self.env.data
+        return (d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.mocap_pos.copy(), d.mocap_quat.copy(),
+                d.ctrl.copy(), np.array([d.time]))
+
+    def render(self, goal, mode):
+        self.env.goal = np.asarray(goal[:3])
+        return self.env.render()
+
+    def close(self):
+        self.env.close()
+
+
+def _fetch_push_core(render_mode):
+    return _FetchCore(ErgodicFetchEnv("push", render_mode))
+
+
+def _fetch_pnp_core(render_mode):
+    return _FetchCore(ErgodicFetchEnv("pick_and_place", render_mode))
+
+
+def _fetch_reach_core(render_mode):
+    # The authors' FetchReachErgodicEnv is "identical to FetchReachEnv"; their loader forgot the
+    # branch for it (spec envs §1.1) -- we build the intended env.
+    return _FetchCore(MujocoFetchReachEnv(render_mode=render_mode, width=RENDER_SIZE, height=RENDER_SIZE))
+
+
+# =============================================================================================
+# Point-U-Maze (spec envs §3): kinematic point agent in a 12 x 12 U maze
+# =============================================================================================
+_UMAZE = ["BBBBB", "BREEB", "BBBEB", "BEEEB", "BBBBB"]  # rows = y index, columns = x index
+_MAZE_SCALE = 4.0
+_MAZE_RADIUS = 0.4  # collision radius of the agent
+_MAZE_RESTITUTION = 0.8
+# rho_tar: 30 waypoints along the U, (0,0)->(8,0)->(8,8)->(0,8), fixed U(+-0.1) jitter drawn once
+_UMAZE_WAYPOINTS = np.concatenate(
+    [np.linspace((0, 0), (8, 0), 10), np.linspace((8, 0), (8, 8), 10), np.linspace((8, 8), (0, 8), 10)]
+) + np.random.default_rng(20230723).uniform(-0.1, 0.1, size=(30, 2))
+
+
+def _maze_cells(kind: str):
+    return [(_MAZE_SCALE * j - 4.0, _MAZE_SCALE * i - 4.0)
+            for i, row in enumerate(_UMAZE) for j, c in enumerate(row) if (c == "B") == (kind == "B")]
+
+
+def _maze_xml() -> str:
+    walls = "\n".join(
+        f'<geom name="wall{k}" type="box" pos="{x} {y} 1.0" size="2 2 1" rgba="0.55 0.5 0.45 1" '
+        f'contype="1" conaffinity="1"/>' for k, (x, y) in enumerate(_maze_cells("B")))
+    return f"""
+<mujoco model="point_umaze">
+  <compiler angle="radian"/>
+  <option timestep="0.02" integrator="RK4"/>
+  <visual><global offwidth="{RENDER_SIZE}" offheight="{RENDER_SIZE}"/></visual>
+  <worldbody>
+    <light pos="4 4 30" dir="0 0 -1" directional="true"/>
+    <geom name="floor" type="plane" pos="4 4 0" size="12 12 0.1" rgba="0.9 0.9 0.9 1"/>
+    {walls}
+    <site name="goal" pos="0 8 0.5" size="0.6" rgba="0 0.8 0 0.5"/>
+    <camera name="top" pos="4 4 26" xyaxes="1 0 0 0 1 0"/>
+    <body name="torso" pos="0 0 0">
+      <joint name="ballx" type="slide" axis="1 0 0"/>
+      <joint name="bally" type="slide" axis="0 1 0"/>
+      <joint name="rot" type="hinge" axis="0 0 1" limited="false"/>
+      <geom name="pointbody" type="sphere" size="0.5" pos="0 0 0.5" rgba="0.8 0.4 0.1 1"
+            solimp="0.9 0.99 0.001" density="100" friction="1 0.5 0.5"/>
+      <geom name="pointarrow" type="box" size="0.5 0.1 0.1" pos="0.6 0 0.5" rgba="0.8 0.4 0.1 1"
+            solimp="0.9 0.99 0.001" density="100" friction="1 0.5 0.5"/>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
+def _maze_segments():
+    """Collision segments: every wall edge that faces a free cell, pushed out by the agent
+    radius into the free cell (and extended by the radius at both ends so corners close)."""
+    free = set(_maze_cells("E"))
+    segs = []  # (axis of the normal, offset along that axis, lo, hi along the other axis)
+    h, r = _MAZE_SCALE / 2, _MAZE_RADIUS
+    for (x, y) in _maze_cells("B"):
+        for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            if (x + dx * _MAZE_SCALE, y + dy * _MAZE_SCALE) not in free:
+                continue
+            if dx:
+                segs.append((0, x + dx * (h + r), y - h - r, y + h + r))
+            else:
+                segs.append((1, y + dy * (h + r), x - h - r, x + h + r))
+    return segs
+
+
+_MAZE_SEGMENTS = _maze_segments()
+_MAZE_WALLS = np.array(_maze_cells("B"))
+
+
+def _maze_inside_wall(p) -> bool:
+    lim = _MAZE_SCALE / 2 + _MAZE_RADIUS
+    return bool(np.any((np.abs(_MAZE_WALLS[:, 0] - p[0]) < lim) & (np.abs(_MAZE_WALLS[:, 1] - p[1]) < lim)))
+
+
+def _maze_first_crossing(old, new):
+    """Nearest crossing of the move old -> new with a collision segment: (t, segment) or None."""
+    best = None
+    d = new - old
+    for seg in _MAZE_SEGMENTS:
+        ax, off, lo, hi = seg
+        if d[ax] == 0:
+            continue
+        t = (off - old[ax]) / d[ax]
+        if not 0.0 <= t <= 1.0:
+            continue
+        other = old[1 - ax] + t * d[1 - ax]
+        if lo <= other <= hi and (best is None or t < best[0]):
+            best = (t, seg)
+    return best
+
+
+class PointUMazeCore:
+    """The point agent of mujoco-maze, re-written on the ``mujoco`` bindings (spec envs §3).
+
+    Action (2): a[0] forward step, a[1] heading increment (rad).  The agent's scalar clamp is
+    [-1, 1] for both, as in the authors' code (spec envs §1.9: the rotation actuator's +-0.25 is
+    never enforced).  Observation (7): x, y, heading, 3 velocities, 0.001 * (steps since the last
+    reset)."""
+
+    def __init__(self, render_mode=None):
+        self.model = mujoco.MjModel.from_xml_string(_maze_xml())
+        self.data = mujoco.MjData(self.model)
+        self.t = 0
+        self._render = _MjRender(self.model, "top")
+
+    def reset(self, rng):
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = rng.uniform(-0.1, 0.1, size=3)
+        self.data.qvel[:] = rng.normal(0.0, 0.1, size=3)
+        mujoco.mj_forward(self.model, self.data)
+        self.t = 0
+
+    def step(self, action):
+        qpos, qvel = self.data.qpos.copy(), self.data.qvel.copy()
+        heading = (qpos[2] + action[1] + np.pi) % (2 * np.pi) - np.pi
+        old = qpos[:2].copy()
+        new = old + action[0] * np.array([math.cos(heading), math.sin(heading)])
+        hit = _maze_first_crossing(old, new)
+        if hit is not None:  # bounce off the wall with restitution 0.8
+            t, (ax, off, _, _) = hit
+            cross = old + t * (new - old)
+            reflected = new.copy()
+            reflected[ax] = 2 * off - new[ax]
+            bounced = cross + _MAZE_RESTITUTION * (reflected - cross)
+            new = old if (_maze_inside_wall(bounced) or _maze_first_crossing(cross + 1e-9 * (bounced - cross), bounced)) else bounced
+        qpos[:2], qpos[2] = new, heading
+        self.data.qpos[:] = qpos
+        self.data.qvel[:] = np.clip(qvel, -10.0, 10.0)
+        mujoco.mj_forward(self.model, self.data)
+        mujoco.mj_step(self.model, self.data)
+        self.t += 1
+
+    def observation(self):
+        d = self.data
+        return np.concatenate([d.qpos[:3], d.qvel[:3], [0.001 * self.t]])
+
+    def sample_eval_goal(self, rng):
+        return np.array([0.0, 2 * _MAZE_SCALE])  # g_eval = (0, 8)
+
+    def sample_train_goal(self, rng):
+        return _UMAZE_WAYPOINTS[rng.integers(len(_UMAZE_WAYPOINTS))].copy()
+
+    def physics_state(self):
+        d = self.data
+        return (d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy(), np.array([d.time, self.t]))
+
+    def render(self, goal, mode):
+        self.model.site("goal").pos[:2] = goal[:2]
+        return self._render(self.data)
+
+    def close(self):
+        self._render.close()
+
+
+# =============================================================================================
+# Tabletop Manipulation (EARL; spec envs §4): kinematic, so the state update is exact numpy
+# =============================================================================================
+_TABLETOP_LIMIT = 2.8
+_TABLETOP_MUG_GOALS = np.array([[-2.5, -1.0], [-2.5, 1.0], [0.0, 2.0], [0.0, -2.0]])  # red green blue grey
+_TABLETOP_INIT = np.array([0.0, 0.0, 2.5, 0.0])
+
+
+def _tabletop_xml() -> str:
+    colours = ["0.9 0.1 0.1 1", "0.1 0.8 0.1 1", "0.1 0.2 0.9 1", "0.4 0.4 0.4 1"]
+    pads = "\n".join(
+        f'<geom type="box" pos="{x} {y} 0.005" size="0.25 0.25 0.005" rgba="{c}" contype="0" conaffinity="0"/>'
+        for (x, y), c in zip(_TABLETOP_MUG_GOALS, colours))
+    walls = "\n".join(
+        f'<geom type="box" pos="{x} {y} 0.2" size="{sx} {sy} 0.2" rgba="0.5 0.35 0.2 1" contype="0" conaffinity="0"/>'
+        for x, y, sx, sy in [(3.8, 0, 0.1, 3.8), (-3.8, 0, 0.1, 3.8), (0, 3.8, 3.8, 0.1), (0, -3.8, 3.8, 0.1)])
+    return f"""
+<mujoco model="tabletop_manipulation">
+  <visual><global offwidth="{RENDER_SIZE}" offheight="{RENDER_SIZE}"/></visual>
+  <worldbody>
+    <light pos="0 0 20" dir="0 0 -1" directional="true"/>
+    <geom type="plane" size="3.8 3.8 0.1" rgba="0.85 0.8 0.7 1" contype="0" conaffinity="0"/>
+    {walls}
+    {pads}
+    <site name="hand_goal" pos="0 0 0.5" size="0.3" rgba="1 0.6 0 0.3"/>
+    <site name="obj_goal" pos="0 0 0.5" size="0.3" rgba="0 0.6 1 0.3"/>
+    <camera name="top" pos="0 0 11" xyaxes="1 0 0 0 1 0"/>
+    <body name="fist">
+      <joint name="fist_x" type="slide" axis="1 0 0"/>
+      <joint name="fist_y" type="slide" axis="0 1 0"/>
+      <geom type="box" size="0.15 0.15 0.3" pos="0 0 0.6" rgba="0.2 0.2 0.2 1" contype="0" conaffinity="0"/>
+    </body>
+    <body name="mug">
+      <joint name="mug_x" type="slide" axis="1 0 0"/>
+      <joint name="mug_y" type="slide" axis="0 1 0"/>
+      <geom type="cylinder" size="0.2 0.15" pos="0 0 0.15" rgba="0.9 0.9 0.95 1" contype="0" conaffinity="0"/>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
+class TabletopCore:
+    """EARL's tabletop manipulation: a hand that can grasp a mug within 0.4 and carry it.
+
+    State: hand xy, mug xy, attached.  Observation (6): hand, mug, (-1, -1) if free / (0, 0) if
+    holding.  Action (3) in [-1, 1], scaled by 0.2: a[2] > 0 grasps (if free and within 0.4),
+    a[2] <= 0 releases -- both before the move; hand and mug are clipped to +-2.8 separately."""
+
+    def __init__(self, render_mode=None):
+        self.hand = np.zeros(2)
+        self.mug = _TABLETOP_INIT[2:].copy()
+        self.attached = False
+        self._model = None
+        self._render = None
+
+    def reset(self, rng):
+        self.hand = _TABLETOP_INIT[:2].copy()
+        self.mug = _TABLETOP_INIT[2:].copy()
+        self.attached = False
+
+    def step(self, action):
+        a = np.clip(action, -1.0, 1.0) * 0.2
+        if a[2] > 0:
+            if not self.attached and np.linalg.norm(self.hand - self.mug) < 0.4:
+                self.attached = True
+        else:
+            self.attached = False
+        new_hand = np.clip(self.hand + a[:2], -_TABLETOP_LIMIT, _TABLETOP_LIMIT)
+        if self.attached:
+            self.mug = np.clip(self.mug + (new_hand - self.hand), -_TABLETOP_LIMIT, _TABLETOP_LIMIT)
+        self.hand = new_hand
+
+    def observation(self):
+        flag = 0.0 if self.attached else -1.0
+        return np.concatenate([self.hand, self.mug, [flag, flag]])
+
+    def sample_eval_goal(self, rng):
+        return np.concatenate([[0.0, 0.0], _TABLETOP_MUG_GOALS[rng.integers(4)]])
+
+    sample_train_goal = sample_eval_goal
+
+    def physics_state(self):
+        return (self.hand.copy(), self.mug.copy(), np.array([self.attached]))
+
+    def render(self, goal, mode):
+        if self._model is None:
+            self._model = mujoco.MjModel.from_xml_string(_tabletop_xml())
+            self._data = mujoco.MjData(self._model)
+            self._render = _MjRender(self._model, "top")
+        self._data.qpos[:] = np.concatenate([self.hand, self.mug])
+        self._model.site("hand_goal").pos[:2] = goal[:2]
+        self._model.site("obj_goal").pos[:2] = goal[2:4] if mode == "forward" else (-10.0, -10.0)
+        return self._render(self._data)
+
+    def close(self):
+        if self._render is not None:
+            self._render.close()
+
+
+# =============================================================================================
+# Sawyer Door (EARL; spec envs §5): metaworld 3.1.1's door-close env with EARL's patches
+# =============================================================================================
+from metaworld.envs.sawyer_door_close_v3 import SawyerDoorCloseEnvV3  # noqa: E402
+
+_DOOR_GOAL_HANDLE = np.array([0.29072163, 0.74286009, 0.10003595])  # door closed (angle 0)
+_DOOR_INIT_HANDLE = np.array([0.01007495, 0.47104556, 0.10003595])  # door at -pi/3
+_DOOR_EE_AT_GOAL = _DOOR_GOAL_HANDLE.copy()
+
+
+class EarlSawyerDoorEnv(SawyerDoorCloseEnvV3):
+    """metaworld's SawyerDoorCloseEnvV3 patched as EARL's sawyer door (spec envs §5.6):
+    hinge range [-1.4, 0], a light door (mass and inertia x 0.05, then ``mj_setConst`` so the
+    constraint regularisation sees the new mass), the door body at (0.1, 0.95, 0.1), start angle
+    -pi/3 + U(0, pi/20), hand start (0, 0.4, 0.2), fully observable, no path-length limit."""
+
+    def __init__(self, render_mode=None):
+        super().__init__(render_mode=render_mode, width=RENDER_SIZE, height=RENDER_SIZE)
+        m = self.model
+        m.jnt_range[m.joint("doorjoint").id] = (-1.4, 0.0)
+        door_link = m.body("door_link").id
+        m.body_mass[door_link] *= 0.05
+        m.body_inertia[door_link] *= 0.05
+        mujoco.mj_setConst(m, self.data)
+        self.obj_init_pos = np.array([0.1, 0.95, 0.1])
+        self.hand_init_pos = np.array([0.0, 0.4, 0.2])
+        self._partially_observable = False
+        self._set_task_called = True
+        self.max_path_length = int(1e12)
+        self._target_pos = _DOOR_GOAL_HANDLE.copy()
+        self._rng = np.random.default_rng(0)
+
+    def reset_model(self):
+        self._reset_hand()
+        self.model.body("door").pos = self.obj_init_pos
+        self._set_obj_xyz(np.array(-np.pi / 3 + self._rng.uniform(0.0, np.pi / 20)))
+        self._target_pos = _DOOR_GOAL_HANDLE.copy()
+        self.model.site("goal").pos = self._target_pos
+        self.objHeight = self.data.geom("handle").xpos[2]
+        self.maxPullDist = np.linalg.norm(self.data.geom("handle").xpos[:-1] - self._target_pos[:-1])
+        return self._get_obs()
+
+
+class SawyerDoorCore:
+    """Observation (7): end-effector xyz, gripper opening in [0, 1], handle xyz; with
+    ``velocity=True`` (SawyerDoorVel, paper Appendix B.1) also the handle's linear velocity (3)."""
+
+    def __init__(self, render_mode=None, velocity: bool = False):
+        self.env = EarlSawyerDoorEnv(render_mode=render_mode)
+        self.velocity = velocity
+        self._handle = self.env.model.geom("handle").id
+        self._vel = np.zeros(6)
+
+    def reset(self, rng):
+        e = self.env
+        e._rng = rng
+        e.curr_path_length = 0
+        mujoco.mj_resetData(e.model, e.data)  # then one reset_model (metaworld's reset() runs it twice)
+        e.reset_model()
+        e._prev_obs = e._get_curr_obs_combined_no_goal()
+
+    def step(self, action):
+        self.env.step(np.asarray(action, dtype=np.float32))
+
+    def observation(self):
+        e = self.env
+        o = np.concatenate([e.get_endeff_pos(), [self._gripper_opening()], e.data.geom("handle").xpos])
+        if self.velocity:
+            mujoco.mj_objectVelocity(e.model, e.data, mujoco.mjtObj.mjOBJ_GEOM, self._handle, self._vel, 0)
+            o = np.concatenate([o, self._vel[3:]])
+        return o
+
+    def _gripper_opening(self):
+        d = self.env.data
+        return float(np.clip(np.linalg.norm(d.body("rightclaw").xpos - d.body("leftclaw").xpos) / 0.1, 0.0, 1.0))
+
+    def door_angle(self) -> float:
+        return float(self.env.data.qpos[self.env.door_qpos_adr])
+
+    def sample_eval_goal(self, rng):
+        return _DOOR_GOAL_HANDLE.copy()
+
+    sample_train_goal = sample_eval_goal
+
+    def physics_state(self):
+        d = self.env.data
+        return (d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.mocap_pos.copy(), d.mocap_quat.copy(),
+                d.ctrl.copy(), np.array([d.time]))
+
+    def render(self, goal, mode):
+        return self.env.render()
+
+    def close(self):
+        self.env.close()
+
+
+# =============================================================================================
+# The task table
+# =============================================================================================
+_INF = np.inf
+
+
+def _clip(g, lo=None, hi=None):
+    """Per-goal-dim clipping bounds: dict {dim: (lo, hi)} -> (low tuple, high tuple)."""
+    low, high = [-_INF] * g, [_INF] * g
+    for d, (a, b) in (lo or {}).items():
+        low[d], high[d] = a, b
+    return tuple(low), tuple(high)
+
+
+_PUSH_BOX = {0: (1.19786948, 1.49786948), 1: (0.59894948, 0.89894948)}  # authors' clips (qpos numbers)
+_FETCH_INIT_CLIP = (((2,), 0.42, 1.0), ((3,), 1.19786948, 1.49786948), ((4,), 0.59894948, 0.89894948))
+
+TASKS = {
+    "FetchPush": Task(
+        env_id="FetchPush", observation_dim=25, action_dim=4, phi_f=(3, 4, 5), phi_a=(0, 1, 2),
+        threshold_f=0.05, threshold_a=0.05, attempt_length=50, hard_reset_horizon=100_000,
+        eval_horizon=50, total_timesteps=2_000_000, num_targets=50, target_goals=None,
+        redraw_targets_each_update=False, init_target_noise=0.05,
+        init_target_clip=_FETCH_INIT_CLIP + (((5,), 0.42, 0.43),),
+        goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3,
+        goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 0.43)}), goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
+        pool_min_displacement=0.01,
+        description="push the block to a goal on the table; the block lives in a +-0.15 m box",
+    ),
+    "FetchPickAndPlace": Task(
+        env_id="FetchPickAndPlace", observation_dim=25, action_dim=4, phi_f=(3, 4, 5), phi_a=(0, 1, 2),
+        threshold_f=0.05, threshold_a=0.05, attempt_length=50, hard_reset_horizon=100_000,
+        eval_horizon=50, total_timesteps=2_000_000, num_targets=50, target_goals=None,
+        redraw_targets_each_update=False, init_target_noise=0.05,
+        init_target_clip=_FETCH_INIT_CLIP + (((5,), 0.42, 1.0),),
+        goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3,
+        goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 1.0)}), goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
+        pool_min_displacement=0.01,
+        description="move the block to a goal on the table or in the air (half the goals)",
+    ),
+    "FetchReach": Task(
+        env_id="FetchReach", observation_dim=10, action_dim=4, phi_f=(0, 1, 2), phi_a=(0, 1, 2),
+        threshold_f=0.05, threshold_a=0.05, attempt_length=50, hard_reset_horizon=100_000,
+        eval_horizon=50, total_timesteps=1_000_000, num_targets=50, target_goals=None,
+        redraw_targets_each_update=False, init_target_noise=0.05, init_target_clip=(((2,), 0.42, 1.0),),
+        goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3,
+        goal_clip_f=_clip(3, {2: (0.42, 1.0)}), goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
+        pool_min_displacement=0.01,
+        description="move the gripper to a goal; phi_f = phi_a = gripper position",
+    ),
+    "PointUMaze": Task(
+        env_id="PointUMaze", observation_dim=7, action_dim=2, phi_f=(0, 1), phi_a=(0, 1),
+        threshold_f=0.6, threshold_a=0.6, attempt_length=100, hard_reset_horizon=200_000,
+        eval_horizon=100, total_timesteps=1_000_000, num_targets=50,
+        target_goals=tuple(map(tuple, _UMAZE_WAYPOINTS)),
+        redraw_targets_each_update=False, init_target_noise=0.1, init_target_clip=(),
+        goal_noise_f=(0.3, 0.3), goal_noise_a=(0.3, 0.3), goal_clip_f=_clip(2), goal_clip_a=_clip(2),
+        pool_min_displacement=0.1,
+        description="walk the point from (0, 0) around the U to (0, 8)",
+    ),
+    "TabletopManipulation": Task(
+        env_id="TabletopManipulation", observation_dim=6, action_dim=3, phi_f=(0, 1, 2, 3), phi_a=(0, 1),
+        threshold_f=0.2, threshold_a=0.2, attempt_length=100, hard_reset_horizon=200_000,
+        eval_horizon=200, total_timesteps=2_000_000, num_targets=5,
+        # T* = [the initial state, the 4 eval goals] (spec envs §4.5: the initial state is a target)
+        target_goals=tuple(map(tuple, np.concatenate(
+            [[_TABLETOP_INIT], np.concatenate([np.zeros((4, 2)), _TABLETOP_MUG_GOALS], axis=1)]))),
+        redraw_targets_each_update=True, init_target_noise=0.05,
+        init_target_clip=(((0, 1, 2, 3), -_TABLETOP_LIMIT, _TABLETOP_LIMIT),),
+        goal_noise_f=(0.0, 0.0, 0.1, 0.1), goal_noise_a=(0.0, 0.0, 0.0, 0.0),
+        goal_clip_f=_clip(4, {d: (-_TABLETOP_LIMIT, _TABLETOP_LIMIT) for d in range(4)}),
+        goal_clip_a=_clip(4, {d: (-_TABLETOP_LIMIT, _TABLETOP_LIMIT) for d in range(2)} | {2: (0.0, 0.0), 3: (0.0, 0.0)}),
+        pool_min_displacement=0.01, plot_dims_f=(2, 3), plot_dims_a=(0, 1),
+        description="carry the mug to one of four pads and bring the hand back to (0, 0)",
+    ),
+}
+
+_door_common = dict(
+    action_dim=4, phi_f=(4, 5, 6), phi_a=(0, 1, 2), threshold_f=0.02, threshold_a=0.05,
+    attempt_length=200, hard_reset_horizon=200_000, eval_horizon=300, total_timesteps=2_000_000,
+    num_targets=2, target_goals=(tuple(_DOOR_INIT_HANDLE), tuple(_DOOR_GOAL_HANDLE)),
+    redraw_targets_each_update=True, init_target_noise=0.05, init_target_clip=(((6,), 0.1, 0.11),),
+    goal_noise_f=(0.005, 0.005, 0.0), goal_noise_a=(0.0, 0.0, 0.0),
+    goal_clip_f=_clip(3, {2: (0.1, 0.11)}), goal_clip_a=_clip(3), pool_min_displacement=0.01,
+)
+TASKS["SawyerDoor"] = Task(env_id="SawyerDoor", observation_dim=7, **_door_common,
+                           description="close the door (handle within 2 cm of its closed position)")
+TASKS["SawyerDoorVel"] = Task(env_id="SawyerDoorVel", observation_dim=10, **_door_common,
+                              description="SawyerDoor with the handle velocity in the observation (paper App. B.1)")
+
+# The six environments of the paper; SawyerDoorVel is the velocity-augmented observation variant.
+ENV_IDS = ("FetchPush", "FetchPickAndPlace", "FetchReach", "PointUMaze", "TabletopManipulation", "SawyerDoor")
+ALL_ENV_IDS = ENV_IDS + ("SawyerDoorVel",)
+
+_CORES = {
+    "FetchPush": _fetch_push_core,
+    "FetchPickAndPlace": _fetch_pnp_core,
+    "FetchReach": _fetch_reach_core,
+    "PointUMaze": PointUMazeCore,
+    "TabletopManipulation": TabletopCore,
+    "SawyerDoor": SawyerDoorCore,
+    "SawyerDoorVel": lambda render_mode=None: SawyerDoorCore(render_mode, velocity=True),
+}

@@ -1,0 +1,414 @@
+"""Correctness of the six reset-free environments and their task table."""
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import envs_reset_free as E
+
+ALL = E.ALL_ENV_IDS
+
+
+def random_rollout(env, n, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        a = rng.uniform(-1, 1, env.action_space.shape)
+        out.append(env.step(a))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# generic properties, every env
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id", ALL)
+def test_gymnasium_check_env(env_id):
+    for make in (E.make_env, E.make_eval_env):
+        env = make(env_id, seed=3)
+        check_env(env, skip_render_check=True)
+        env.close()
+
+
+@pytest.mark.parametrize("env_id", ALL)
+def test_observation_layout_matches_task(env_id):
+    task = E.TASKS[env_id]
+    env = E.make_env(env_id)
+    obs, _ = env.reset()
+    assert obs["observation"].shape == (task.observation_dim,)
+    assert obs["achieved_goal"].shape == obs["desired_goal"].shape == (task.goal_dim,)
+    assert env.action_space.shape == (task.action_dim,)
+    np.testing.assert_array_equal(obs["achieved_goal"], task.phi_f_of(obs["observation"]))
+    obs = env.set_goal(task.phi_a_of(obs["observation"]), "auxiliary")
+    np.testing.assert_array_equal(obs["achieved_goal"], task.phi_a_of(obs["observation"]))
+
+
+@pytest.mark.parametrize("env_id", ALL)
+def test_set_goal_leaves_physics_bit_identical(env_id):
+    env = E.make_env(env_id, seed=1)
+    env.reset()
+    random_rollout(env, 20)
+    task = env.task
+    for mode in ("auxiliary", "forward", "auxiliary"):
+        before = env.physics_state()
+        obs_before = env.core.observation().copy()
+        g = task.phi(obs_before, mode) + (0.3 if mode == "forward" else 0.0)
+        if mode == "auxiliary" and len(task.phi_a) < task.goal_dim:
+            g[len(task.phi_a):] = 0.0
+        obs = env.set_goal(g, mode)
+        after = env.physics_state()
+        assert len(before) == len(after)
+        for b, a in zip(before, after):
+            np.testing.assert_array_equal(b, a)
+        np.testing.assert_array_equal(obs["observation"], obs_before)
+        # the achieved goal already belongs to the new mode (no stale slot)
+        np.testing.assert_array_equal(obs["achieved_goal"], task.phi(obs_before, mode))
+        np.testing.assert_array_equal(obs["desired_goal"], g)
+
+
+@pytest.mark.parametrize("env_id", ALL)
+@pytest.mark.parametrize("mode", E.MODES)
+def test_batched_compute_reward_equals_step_rewards(env_id, mode):
+    env = E.make_env(env_id, seed=2)
+    obs, _ = env.reset()
+    task = env.task
+    # a goal close to the current state so that both rewards occur along the rollout
+    g = task.phi(obs["observation"], mode)
+    if mode == "forward":
+        g = g + 0.6 * task.threshold_f / np.sqrt(task.goal_dim)
+    obs = env.set_goal(g, mode)
+    ags, rewards, succ = [], [], []
+    for o, r, te, tr, info in random_rollout(env, 40, seed=5):
+        ags.append(o["achieved_goal"])
+        rewards.append(r)
+        succ.append(info["is_success"])
+        assert info["mode"] == mode
+    ags = np.array(ags)
+    goals = np.repeat(g[None], len(ags), axis=0)
+    batched = env.compute_reward(ags, goals, {"mode": mode})
+    np.testing.assert_array_equal(batched, np.array(rewards))
+    np.testing.assert_array_equal(env.compute_reward(ags, goals, [{"mode": mode}] * len(ags)), rewards)
+    np.testing.assert_array_equal(task.compute_reward(ags, goals, mode), rewards)
+    np.testing.assert_array_equal(np.array(succ), np.array(rewards) == 0.0)
+    assert set(np.unique(rewards)) <= {-1.0, 0.0}
+
+
+@pytest.mark.parametrize("env_id", ALL)
+@pytest.mark.parametrize("mode", E.MODES)
+def test_thresholds_match_task_table(env_id, mode):
+    env = E.make_env(env_id, seed=0)
+    env.reset()
+    task = env.task
+    delta = task.threshold(mode)
+    assert delta == {"forward": task.threshold_f, "auxiliary": task.threshold_a}[mode]
+    ag = task.phi(env.core.observation(), mode)
+    n = len(task.phi_f if mode == "forward" else task.phi_a)
+    direction = np.zeros(task.goal_dim)
+    direction[:n] = 1.0 / np.sqrt(n)
+    for scale, expected in ((0.99, 0.0), (1.01, -1.0)):
+        env.set_goal(ag + scale * delta * direction, mode)
+        _, r, *_ , info = env.step(np.zeros(task.action_dim))
+        ag_after = task.phi(env.core.observation(), mode)
+        # zero actions may drift the state a hair; judge against the distance actually reached
+        d = np.linalg.norm(ag_after - env.goal)
+        assert r == (0.0 if d <= delta else -1.0)
+        if abs(d - scale * delta) < 0.005 * delta:
+            assert r == expected
+
+
+def test_threshold_values_from_the_paper():
+    t = E.TASKS
+    assert [t[e].threshold_f for e in E.ENV_IDS] == [0.05, 0.05, 0.05, 0.6, 0.2, 0.02]
+    assert [t[e].threshold_a for e in E.ENV_IDS] == [0.05, 0.05, 0.05, 0.6, 0.2, 0.05]
+    assert [t[e].attempt_length for e in E.ENV_IDS] == [50, 50, 50, 100, 100, 200]
+    assert [t[e].eval_horizon for e in E.ENV_IDS] == [50, 50, 50, 100, 200, 300]
+    assert [t[e].hard_reset_horizon for e in E.ENV_IDS] == [100_000] * 3 + [200_000] * 3
+
+
+@pytest.mark.parametrize("env_id", ALL)
+def test_training_env_truncates_exactly_at_hard_reset_horizon(env_id):
+    env = E.make_env(env_id, seed=0, hard_reset_horizon=7)
+    env.reset()
+    for cycle in range(2):
+        flags = [(te, tr) for _, _, te, tr, _ in random_rollout(env, 7, seed=cycle)]
+        assert not any(te for te, _ in flags), "the training env never terminates"
+        assert [tr for _, tr in flags] == [False] * 6 + [True]
+        env.reset()
+    # set_goal does not count as a step or a reset
+    random_rollout(env, 3)
+    env.set_goal(env.goal, "forward")
+    flags = [tr for *_, tr, _ in random_rollout(env, 4)]
+    assert flags == [False, False, False, True]
+
+
+@pytest.mark.parametrize("env_id", ALL)
+def test_eval_env_terminates_on_success_and_truncates_at_eval_horizon(env_id):
+    env = E.make_eval_env(env_id, seed=0)
+    env.max_episode_steps = 5
+    obs, _ = env.reset()
+    flags = [tr for *_, tr, _ in random_rollout(env, 5)]
+    assert flags[-1] and not any(flags[:-1])
+    assert E.make_eval_env(env_id).max_episode_steps == E.TASKS[env_id].eval_horizon
+    # a goal at the current state: the next step succeeds and terminates
+    obs, _ = env.reset()
+    env.goal = env.task.phi_f_of(obs["observation"])
+    _, r, terminated, _, info = env.step(np.zeros(env.task.action_dim))
+    assert r == 0.0 and terminated and info["is_success"]
+
+
+@pytest.mark.parametrize("env_id", ALL)
+def test_fixed_seed_gives_identical_trajectories(env_id):
+    def run(seed):
+        env = E.make_env(env_id, seed=seed)
+        obs, _ = env.reset()
+        traj = [obs["observation"], obs["desired_goal"]]
+        traj += [o["observation"] for o, *_ in random_rollout(env, 30, seed=seed)]
+        env.reset()  # later resets continue the seeded stream
+        traj.append(env.core.observation())
+        return np.array(np.concatenate(traj))
+
+    np.testing.assert_array_equal(run(4), run(4))
+    if env_id not in ("TabletopManipulation",):  # tabletop's rho_0 is deterministic
+        assert not np.array_equal(run(4), run(5))
+
+
+@pytest.mark.parametrize("env_id", ALL)
+def test_render_rgb_array(env_id):
+    env = E.make_env(env_id, render_mode="rgb_array")
+    env.reset()
+    img = env.render()
+    assert img.shape == (E.RENDER_SIZE, E.RENDER_SIZE, 3) and img.dtype == np.uint8
+    assert img.std() > 1.0, "the picture should show something"
+    env.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# bad input
+# ---------------------------------------------------------------------------------------------
+def test_unknown_env_id_names_it_and_lists_valid_ids():
+    for make in (E.make_env, E.make_eval_env, E.get_task):
+        with pytest.raises(ValueError, match=r"unknown env id 'FetchSlide'.*FetchPush.*SawyerDoor"):
+            make("FetchSlide")
+
+
+def test_bad_goal_and_mode():
+    env = E.make_env("TabletopManipulation")
+    env.reset()
+    with pytest.raises(ValueError, match=r"shape \(4,\)"):
+        env.set_goal(np.zeros(3))
+    with pytest.raises(ValueError, match="mode must be one of"):
+        env.set_goal(np.zeros(4), "backward")
+    with pytest.raises(ValueError, match="padding dims"):
+        env.set_goal(np.ones(4), "auxiliary")
+    with pytest.raises(ValueError, match="finite"):
+        env.set_goal(np.full(4, np.nan))
+    with pytest.raises(ValueError, match=r"action must have shape \(3,\)"):
+        env.step(np.zeros(4))
+    with pytest.raises(ValueError, match="render_mode"):
+        E.make_env("PointUMaze", render_mode="human")
+    with pytest.raises(ValueError, match="hard_reset_horizon"):
+        E.make_env("PointUMaze", hard_reset_horizon=0)
+
+
+# ---------------------------------------------------------------------------------------------
+# per task
+# ---------------------------------------------------------------------------------------------
+def _fetch_push_towards(env, direction, steps):
+    """Scripted pusher: put the gripper behind the block w.r.t. ``direction`` and push."""
+    direction = np.asarray(direction, float) / np.linalg.norm(direction)
+    obs = env.core.observation()
+    for t in range(steps):
+        grip, block = obs[0:3], obs[3:6]
+        behind = block - 0.06 * np.r_[direction[:2], 0.0]
+        behind[2] = block[2]
+        if np.linalg.norm((grip - behind)[:2]) > 0.02 and t < steps // 3:
+            target = behind + np.array([0, 0, 0.05]) if np.linalg.norm((grip - behind)[:2]) > 0.04 else behind
+        else:
+            target = block + 0.1 * np.r_[direction[:2], 0.0]
+            target[2] = block[2]
+        a = np.r_[np.clip((target - grip) / 0.05, -1, 1), 0.0]
+        obs = env.step(a)[0]["observation"]
+        yield obs
+
+
+@pytest.mark.parametrize("env_id", ["FetchPush", "FetchPickAndPlace"])
+def test_ergodic_block_stays_in_its_box(env_id):
+    env = E.make_env(env_id, seed=0)
+    env.reset()
+    lo, hi = env.core.env.block_box_world()
+    # The authors' limits (solreflimit 0.01) are soft: a maximal scripted push drives the block
+    # up to ~1.8 cm past a limit while the push lasts (measured); at rest it is back inside.
+    transient_tol, rest_tol = 0.025, 0.003
+    blocks = []
+    for direction in ((1, 0), (0, 1), (-1, 0), (0, -1), (1, 1)):
+        pushed = np.array([o[3:6] for o in _fetch_push_towards(env, direction, 150)])
+        assert (pushed >= lo - transient_tol).all() and (pushed <= hi + transient_tol).all()
+        blocks.append(pushed)
+        # move the gripper away (up) and let the block settle
+        for _ in range(15):
+            rest = env.step(np.array([0.0, 0.0, 1.0, 0.0]))[0]["observation"][3:6]
+        assert (rest >= lo - rest_tol).all() and (rest <= hi + rest_tol).all(), (direction, rest)
+    rand = np.array([o["observation"][3:6] for o, *_ in random_rollout(env, 1500, seed=1)])
+    assert (rand >= lo - rest_tol).all() and (rand <= hi + rest_tol).all()
+    blocks = np.concatenate(blocks + [rand])
+    # never off the table top (x in [1.05, 1.65], y in [0.40, 1.10]); a hard push can press the
+    # block a few cm into the table while it lasts, at rest it sits on the table (z ~ 0.425)
+    assert ((blocks[:, 0] > 1.05) & (blocks[:, 0] < 1.65) & (blocks[:, 1] > 0.40) & (blocks[:, 1] < 1.10)).all()
+    assert (blocks[:, 2] > 0.35).all()
+    assert abs(rest[2] - 0.425) < 0.01
+    # the scripted pushes really drive the block against the +x and +y limits
+    assert blocks[:, 0].max() > hi[0] - 0.01
+    assert blocks[:, 1].max() > hi[1] - 0.02
+
+
+def test_fetch_block_start_and_goal_squares():
+    env = E.make_eval_env("FetchPush", seed=0)
+    lo, hi = env.core.env.block_box_world()
+    for i in range(20):
+        o, _ = env.reset(seed=i)
+        block = o["observation"][3:6]
+        assert np.all(np.abs(block[:2] - np.array([1.455, 0.785])) <= 0.025 + 1e-9)
+        g = o["desired_goal"]
+        assert np.all(np.abs(g[:2] - np.array(E._FETCH_BLOCK_CENTRE["push"])) <= 0.15 + 1e-9)
+        assert abs(g[2] - block[2]) < 0.002
+    np.testing.assert_allclose((lo[:2] + hi[:2]) / 2, np.array(E._FETCH_BLOCK_CENTRE["push"]) + 0.025)
+
+
+def test_point_umaze_walls_hold_and_follower_reaches_goal():
+    env = E.make_eval_env("PointUMaze", seed=0)
+    obs, _ = env.reset()
+    # drive straight into the wall between start and goal (+y): it holds at y < 2 - 0.4
+    env.core.data.qpos[2] = np.pi / 2
+    ys = []
+    for _ in range(20):
+        o, *_ = env.step(np.array([1.0, 0.0]))
+        ys.append(o["observation"][1])
+    assert max(ys) < 1.6 + 1e-6
+    # random walk for a while: never inside a (radius-inflated) wall, never outside the maze
+    env = E.make_env("PointUMaze", seed=1)
+    env.reset()
+    for o, *_ in random_rollout(env, 3000):
+        x, y = o["observation"][:2]
+        assert not E._maze_inside_wall((x, y))
+        assert -2 < x < 10 and -2 < y < 10
+    # waypoint follower: (0,0) -> (8,0) -> (8,8) -> (0,8)
+    env = E.make_eval_env("PointUMaze", seed=0)
+    obs, _ = env.reset()
+    waypoints = [np.array(p, float) for p in ((8, 0), (8, 8), (0, 8))]
+    k, reached = 0, False
+    for t in range(100):
+        x, y, h = obs["observation"][:3]
+        if k < 2 and np.linalg.norm(waypoints[k] - (x, y)) < 0.5:
+            k += 1
+        dx, dy = waypoints[k] - (x, y)
+        turn = (np.arctan2(dy, dx) - h + np.pi) % (2 * np.pi) - np.pi
+        step = min(1.0, np.hypot(dx, dy)) if abs(turn) < 0.3 else 0.0
+        obs, r, terminated, truncated, info = env.step(np.array([step, np.clip(turn, -1, 1)]))
+        if terminated:
+            reached = info["is_success"]
+            break
+    assert reached, f"follower ended at {obs['observation'][:2]}"
+    assert np.linalg.norm(obs["achieved_goal"] - np.array([0.0, 8.0])) <= 0.6
+
+
+def test_tabletop_scripted_grasp_move_place():
+    env = E.make_eval_env("TabletopManipulation", seed=0)
+    obs, _ = env.reset()
+    goal = obs["desired_goal"]
+    assert goal[:2].tolist() == [0.0, 0.0] and any(np.allclose(goal[2:], g) for g in E._TABLETOP_MUG_GOALS)
+
+    def go(target, grip):
+        nonlocal obs
+        for _ in range(200):
+            hand = obs["observation"][:2]
+            if np.linalg.norm(target - hand) < 1e-6:
+                return
+            a = np.r_[np.clip((target - hand) / 0.2, -1, 1), 1.0 if grip else -1.0]
+            obs, r, terminated, truncated, info = env.step(a)
+            if terminated:
+                return
+
+    go(obs["observation"][2:4], grip=False)  # reach the mug, hand open
+    assert obs["observation"][4] == -1.0
+    go(goal[2:], grip=True)  # grasp and carry
+    assert obs["observation"][4] == 0.0, "holding"
+    np.testing.assert_allclose(obs["observation"][2:4], goal[2:], atol=1e-9)
+    go(np.zeros(2), grip=False)  # release and bring the hand home
+    o = obs["observation"]
+    assert o[4] == -1.0
+    np.testing.assert_allclose(o[2:4], goal[2:], atol=1e-9)
+    assert env.task.is_success(obs["achieved_goal"], goal, "forward")
+    # and the grasp radius / clipping rules
+    core = E.TabletopCore()
+    core.reset(None)
+    core.step(np.array([0.0, 0.0, 1.0]))
+    assert not core.attached, "mug at 2.5 > 0.4 cannot be grasped"
+    core.hand = np.array([2.2, 0.0])
+    core.step(np.array([1.0, 0.0, 1.0]))
+    assert core.attached
+    for _ in range(10):
+        core.step(np.array([1.0, 0.0, 1.0]))
+    assert core.hand[0] == pytest.approx(2.8) and core.mug[0] == pytest.approx(2.8)
+
+
+def test_sawyer_door_hinge_range_and_scripted_close():
+    env = E.make_eval_env("SawyerDoor", seed=0)
+    obs, _ = env.reset()
+    core = env.core
+    angle0 = core.door_angle()
+    assert -np.pi / 3 - 1e-6 <= angle0 <= -np.pi / 3 + np.pi / 20 + 1e-6
+    assert tuple(core.env.model.jnt_range[core.env.model.joint("doorjoint").id]) == (-1.4, 0.0)
+    hinge = np.array([-0.085, 0.85])
+    angles, success = [], False
+    for t in range(300):
+        ee, handle = obs["observation"][0:3], obs["observation"][4:7]
+        radial = handle[:2] - hinge
+        radial /= np.linalg.norm(radial)
+        tangent = np.array([-radial[1], radial[0]])  # closing direction
+        pre = np.r_[handle[:2] - 0.07 * tangent, handle[2]]
+        if t < 60 and np.linalg.norm(ee - pre) > 0.02:
+            target = pre + (np.array([0, 0, 0.08]) if np.linalg.norm((ee - pre)[:2]) > 0.03 else 0)
+        else:
+            target = np.r_[handle[:2] + 0.08 * tangent, handle[2]]
+        a = np.r_[np.clip((target - ee) * 50, -1, 1), -1.0]
+        obs, r, terminated, truncated, info = env.step(a)
+        angles.append(core.door_angle())
+        if terminated:
+            success = info["is_success"]
+            break
+    assert success, f"door angle {core.door_angle():.3f}, handle {obs['observation'][4:7]}"
+    assert min(angles) >= -1.4 - 1e-3 and max(angles) <= 1e-3
+    # random flailing never leaves the hinge range either
+    env = E.make_env("SawyerDoor", seed=0)
+    env.reset()
+    for _ in random_rollout(env, 400):
+        assert -1.4 - 1e-3 <= env.core.door_angle() <= 1e-3
+
+
+def test_sawyer_door_vel_observation_is_handle_velocity():
+    env = E.make_env("SawyerDoorVel", seed=0)
+    env.reset()
+    prev = env.core.observation()
+    o, *_ = env.step(np.array([1.0, 1.0, -1.0, -1.0]))
+    o = o["observation"]
+    assert o.shape == (10,)
+    np.testing.assert_allclose(o[:7], E.SawyerDoorCore.observation(
+        type("C", (), {"env": env.core.env, "velocity": False, "_gripper_opening": env.core._gripper_opening})()))
+    dt = env.core.env.dt
+    # finite difference of the handle position approximates the reported velocity
+    np.testing.assert_allclose(o[7:10], (o[4:7] - prev[4:7]) / dt, atol=0.05)
+
+
+def test_curriculum_target_samples():
+    for env_id in ALL:
+        task = E.TASKS[env_id]
+        obs, goals = E.sample_initial_observations(env_id, 5, seed=0)
+        assert obs.shape == (5, task.observation_dim) and goals.shape == (5, task.goal_dim)
+        noisy = task.noisy_initial_states(obs, np.random.default_rng(0))
+        assert np.abs(noisy - obs).max() <= task.init_target_noise + 1e-12
+        for mode in E.MODES:
+            g = task.noisy_goal(task.phi(obs, mode), mode, np.random.default_rng(0))
+            lo, hi = task.goal_clip_f if mode == "forward" else task.goal_clip_a
+            assert (g >= np.array(lo)).all() and (g <= np.array(hi)).all()
+        if task.target_goals is not None:
+            assert len(task.target_goals) == task.num_targets or env_id == "PointUMaze"
+            assert np.array(task.target_goals).shape[1] == task.goal_dim
