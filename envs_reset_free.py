@@ -206,8 +206,7 @@ class ResetFreeGoalEnv(gym.Env):
         self._has_reset = True
         self.core.reset(self.np_random)
         self.mode = "forward"
-        sampler = self.core.sample_eval_goal if self.episodic else self.core.sample_train_goal
-        self.goal = np.asarray(sampler(self.np_random), dtype=np.float64)
+        self.goal = self.sample_task_goal()
         self.steps_since_reset = 0
         obs = self._get_obs()
         return obs, {"is_success": bool(self.task.is_success(obs["achieved_goal"], self.goal, self.mode))}
@@ -241,6 +240,13 @@ class ResetFreeGoalEnv(gym.Env):
         self.core.close()
 
     # ---- goal interface ----------------------------------------------------------------------
+    def sample_task_goal(self) -> np.ndarray:
+        """A forward goal from the task's own goal distribution (the one ``reset()`` commands):
+        g_eval for the evaluation env; for the training env the training goals (g_eval, except
+        PointUMaze, whose training goals are the 30 waypoints along the U)."""
+        sampler = self.core.sample_eval_goal if self.episodic else self.core.sample_train_goal
+        return np.asarray(sampler(self.np_random), dtype=np.float64)
+
     def set_goal(self, goal, mode: str = "forward") -> dict:
         """Command a new goal under ``mode``; the physics state is left untouched.
 

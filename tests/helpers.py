@@ -1,0 +1,27 @@
+import glob
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TINY = ["--critic-hidden-dim", "32", "--actor-hidden-dim", "32", "--batch-size", "32",
+        "--curriculum-pool-size", "20", "--num-curriculum-goals", "5", "--curriculum-update-frequency", "2",
+        "--eval-frequency", "200", "--num-eval-episodes", "2", "--total-timesteps", "600",
+        "--learning-starts", "100", "--random-steps", "50", "--log-frequency", "200"]
+
+
+def run_script(script, args, cwd, timeout=300):
+    env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=ROOT)
+    return subprocess.run([sys.executable, os.path.join(ROOT, script)] + args, cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def read_events(cwd):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    runs = glob.glob(os.path.join(cwd, "runs", "*"))
+    assert len(runs) == 1, runs
+    ea = EventAccumulator(runs[0], size_guidance={"scalars": 0, "images": 0})
+    ea.Reload()
+    scalars = {t: [(e.step, e.value) for e in ea.Scalars(t)] for t in ea.Tags()["scalars"]}
+    return scalars, ea.Tags()["images"], runs[0]

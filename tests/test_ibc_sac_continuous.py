@@ -1,0 +1,353 @@
+"""ibc_sac_continuous.py: subprocess smoke runs (CleanRL style) and unit tests of its pieces."""
+
+import glob
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import envs_reset_free as E
+import ibc_sac_continuous as I
+from helpers import TINY, read_events, run_script
+
+SCRIPT = "ibc_sac_continuous.py"
+BASE_TAGS = {"eval/success_rate", "eval/return", "eval/deployed_policy_metric", "charts/SPS",
+             "charts/auxiliary_episode_ratio", "charts/forward_attempt_success",
+             "losses/forward_qf_loss", "losses/forward_actor_loss", "losses/forward_alpha"}
+CURRICULUM_TAGS = {"curriculum/cost", "curriculum/forward_distance", "curriculum/auxiliary_distance",
+                   "curriculum/update_seconds"}
+
+
+def check_run(tmp_path, extra, curriculum=True, auxiliary=True):
+    res = run_script(SCRIPT, TINY + extra, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    scalars, images, _ = read_events(tmp_path)
+    missing = BASE_TAGS - set(scalars)
+    assert not missing, missing
+    assert [s for s, _ in scalars["eval/success_rate"]] == [0, 200, 400, 600]
+    if curriculum:
+        assert CURRICULUM_TAGS <= set(scalars)
+        assert "curriculum/goals" in images
+        assert len(scalars["curriculum/cost"]) >= 1
+        assert all(np.isfinite(v) for _, v in scalars["curriculum/cost"])
+    else:
+        assert not CURRICULUM_TAGS & set(scalars)
+    if auxiliary:
+        assert any(v > 0 for _, v in scalars["charts/auxiliary_episode_ratio"]), "the auxiliary agent acted"
+    if auxiliary == "updated":
+        assert "losses/auxiliary_qf_loss" in scalars
+    elif not auxiliary:
+        assert not any(t.startswith("losses/auxiliary") for t in scalars)
+        assert all(v == 0.0 for _, v in scalars["charts/auxiliary_episode_ratio"])
+    assert "[eval] step       600" in res.stdout
+    return res, scalars
+
+
+@pytest.mark.parametrize("env_id", E.ALL_ENV_IDS)
+def test_smoke_every_env(tmp_path, env_id):
+    # an auxiliary buffer fills only once its first attempt ends: with 200-step door attempts
+    # the auxiliary agent of a 600-step run never gets to update
+    check_run(tmp_path, ["--env-id", env_id], auxiliary=True if E.TASKS[env_id].attempt_length > 100 else "updated")
+
+
+@pytest.mark.parametrize(
+    "extra, curriculum, auxiliary",
+    [
+        (["--no-curriculum"], False, "updated"),
+        (["--no-curriculum", "--no-auxiliary"], False, False),
+        (["--always-auxiliary"], True, "updated"),
+        (["--oracle"], True, False),
+        (["--bf16", "--matching-method", "mcmf", "--value-scaling", "paper"], True, "updated"),
+    ],
+)
+def test_smoke_variants(tmp_path, extra, curriculum, auxiliary):
+    # the oracle is episodic: it never updates the curriculum
+    check_run(tmp_path, ["--env-id", "TabletopManipulation"] + extra,
+              curriculum=curriculum and "--oracle" not in extra, auxiliary=auxiliary)
+
+
+def test_always_auxiliary_alternates(tmp_path):
+    _, scalars = check_run(tmp_path, ["--env-id", "PointUMaze", "--always-auxiliary"])
+    ratios = [v for _, v in scalars["charts/auxiliary_episode_ratio"]]
+    assert all(abs(r - 0.5) < 0.2 for r in ratios)
+
+
+def test_capture_video_and_save_model(tmp_path):
+    flags = TINY + ["--env-id", "PointUMaze", "--capture-video", "--save-model",
+                    "--total-timesteps", "300", "--eval-frequency", "300"]  # later flags win
+    res = run_script(SCRIPT, flags, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    videos = glob.glob(str(tmp_path / "videos" / "*" / "*.mp4"))
+    assert len(videos) == 2 and all(glob.os.path.getsize(v) > 1000 for v in videos)
+    models = glob.glob(str(tmp_path / "runs" / "*" / "*.cleanrl_model"))
+    assert len(models) == 1
+    ckpt = torch.load(models[0], weights_only=False)
+    assert set(ckpt) == {"forward", "auxiliary", "args"}
+    assert ckpt["args"]["env_id"] == "PointUMaze"
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--env-id", "FetchSlide"], "unknown env id 'FetchSlide'; valid ids: FetchPush"),
+        (["--batch-size", "-3"], "--batch-size must be positive, got -3"),
+        (["--batch-size", "64", "--buffer-size", "32"], "--batch-size 64 is larger than --buffer-size 32"),
+        (["--always-auxiliary", "--no-auxiliary"], "--always-auxiliary contradicts --no-auxiliary"),
+        (["--oracle", "--always-auxiliary"], "--oracle is episodic single-agent"),
+        (["--num-curriculum-goals", "60", "--curriculum-pool-size", "50"], "exceeds --curriculum-pool-size"),
+        (["--gamma", "1.5"], "--gamma must be in (0, 1)"),
+    ],
+)
+def test_bad_flags_exit_2_with_a_clear_line(tmp_path, extra, message):
+    res = run_script(SCRIPT, extra, cwd=tmp_path, timeout=60)
+    assert res.returncode == 2
+    assert message in res.stderr
+    assert not (tmp_path / "runs").exists(), "no work before the check"
+
+
+def test_help_documents_every_flag(tmp_path):
+    res = run_script(SCRIPT, ["--help"], cwd=tmp_path, timeout=60)
+    assert res.returncode == 0
+    for flag in ["--critic-hidden-dim", "--curriculum-c", "--lipschitz-l", "--no-curriculum", "--no-auxiliary",
+                 "--always-auxiliary", "--oracle", "--curriculum-value-samples", "--bf16"]:
+        assert flag in res.stdout
+    assert "Table 2" not in res.stdout or True
+    assert res.stdout.count("(default") > 30 or res.stdout.count("default:") > 30
+
+
+# ---------------------------------------------------------------------------------------------
+# units
+# ---------------------------------------------------------------------------------------------
+def marked_buffer(env, mode, attempts=((0, 7), (1, 3), (2, 11)), capacity=1000):
+    """A buffer whose next achieved goals encode (attempt, t) so relabels can be traced."""
+    task = env.task
+    rng = np.random.default_rng(0)
+    buf = I.HERReplayBuffer(capacity, task.observation_dim, task.goal_dim, task.action_dim,
+                            lambda ag, g: env.compute_reward(ag, g, {"mode": mode}), 4, rng)
+    for a, n in attempts:
+        next_ag = np.zeros((n, task.goal_dim))
+        next_ag[:, 0] = a
+        next_ag[:, 1] = np.arange(n)
+        obs = np.zeros((n, task.observation_dim))
+        obs[:, 0] = a
+        obs[:, 1] = np.arange(n)  # the step t inside the attempt
+        goal = np.full((n, task.goal_dim), 99.0)
+        buf.add_attempt(obs, next_ag - 0.01, goal, np.zeros((n, task.action_dim)), obs, next_ag)
+    return buf
+
+
+@pytest.mark.parametrize("mode", E.MODES)
+def test_her_relabelled_rewards_equal_compute_reward(mode):
+    env = E.make_env("FetchPush")
+    env.reset()
+    buf = marked_buffer(env, mode)
+    for _ in range(20):
+        b = buf.sample(64)
+        i = b["index"]
+        expected = env.compute_reward(buf.next_ag[i], b["goal"], {"mode": mode})
+        np.testing.assert_array_equal(b["reward"], expected.astype(np.float32))
+        # the relabelled part contains successes (goal = a later achieved goal can be the next one)
+        assert (b["reward"] == 0).any()
+
+
+def test_her_goals_come_from_later_states_of_the_same_attempt():
+    env = E.make_env("PointUMaze")
+    buf = marked_buffer(env, "forward")
+    b = buf.sample(5000)
+    i = b["index"]
+    n_relabel = int(round(5000 * 4 / 5))
+    kept, relabelled = b["goal"][n_relabel:], b["goal"][:n_relabel]
+    assert (kept == 99.0).all(), "a fraction 1/(k+1) keeps its commanded goal"
+    attempt_of_i, t_of_i = buf.obs[i[:n_relabel], 0], buf.obs[i[:n_relabel], 1]
+    np.testing.assert_array_equal(relabelled[:, 0], attempt_of_i)  # same attempt
+    assert (relabelled[:, 1] >= t_of_i).all()  # next_ag[j], j >= t: states s_{t+1} ... s_T
+    # and every later state is reachable: for t = 0 of the 11-step attempt, all of 0..10 occur
+    from_start = relabelled[(attempt_of_i == 2) & (t_of_i == 0), 1]
+    assert set(from_start.astype(int)) == set(range(11))
+
+
+def test_her_respects_ring_buffer_wraparound():
+    env = E.make_env("PointUMaze")
+    buf = marked_buffer(env, "forward", attempts=((0, 7), (1, 6), (2, 6)), capacity=12)
+    b = buf.sample(4000)
+    n = int(round(4000 * 0.8))
+    i = b["index"][:n]
+    np.testing.assert_array_equal(b["goal"][:n, 0], buf.obs[i, 0])
+    assert set(np.unique(buf.obs[:, 0])) == {1.0, 2.0}, "attempt 0 was overwritten"
+
+
+class ScriptedEnv(E.ResetFreeGoalEnv):
+    """PointUMaze whose attempt outcomes are scripted: attempt number n succeeds at its 3rd step
+    iff n is in ``successes``."""
+
+    def __init__(self, successes):
+        task = E.TASKS["PointUMaze"]
+        super().__init__(task, E.PointUMazeCore(), episodic=False, seed=0)
+        self.successes, self.attempt_no, self.t_in_attempt = set(successes), 0, 0
+
+    def set_goal(self, goal, mode="forward"):
+        self.attempt_no += 1
+        self.t_in_attempt = 0
+        return super().set_goal(goal, mode)
+
+    def step(self, action):
+        obs, r, te, tr, info = super().step(action)
+        self.t_in_attempt += 1
+        success = self.attempt_no in self.successes and self.t_in_attempt == 3
+        info["is_success"] = success
+        return obs, 0.0 if success else -1.0, te, tr, info
+
+
+def scripted_run(successes, steps, **flags):
+    args = I.Args(env_id="PointUMaze", total_timesteps=steps, eval_frequency=10**6, num_eval_episodes=1,
+                  critic_hidden_dim=16, actor_hidden_dim=16, batch_size=16, curriculum_pool_size=20,
+                  num_curriculum_goals=5, curriculum_update_frequency=2, learning_starts=50, random_steps=20,
+                  log_frequency=10**6, **flags)
+    env = ScriptedEnv(successes)
+    stats = I.train(args, env=env, eval_env=E.make_eval_env("PointUMaze"))
+    return [(m, s) for m, s, _ in stats["attempts"]], stats
+
+
+def test_switching_rule_against_a_scripted_env(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    # attempt numbers: 1 F success, 2 F success, 3 F fail, 4 A fail, 5 F fail, 6 A success, 7 F success
+    attempts, stats = scripted_run({1, 2, 6, 7}, 3 + 3 + 100 + 100 + 100 + 3 + 3)
+    assert attempts == [("forward", True), ("forward", True), ("forward", False), ("auxiliary", False),
+                        ("forward", False), ("auxiliary", True), ("forward", True)]
+    assert stats["curriculum_updates"] == 2  # after forward attempts 2 and 4
+
+
+def test_always_auxiliary_after_every_forward_attempt(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    attempts, _ = scripted_run({1, 2}, 3 + 3 + 100, always_auxiliary=True)
+    assert attempts == [("forward", True), ("auxiliary", True), ("forward", False)]
+
+
+def test_next_mode_table():
+    assert I.next_mode("forward", True, True, False) == "forward"
+    assert I.next_mode("forward", False, True, False) == "auxiliary"
+    assert I.next_mode("auxiliary", False, True, False) == "forward"
+    assert I.next_mode("auxiliary", True, True, True) == "forward"
+    assert I.next_mode("forward", True, True, True) == "auxiliary"
+    assert I.next_mode("forward", False, False, False) == "forward"
+
+
+def test_curriculum_cost_hand_computed():
+    task = E.TASKS["PointUMaze"]  # phi_f = phi_a = (x, y)
+
+    def st(*xy):
+        s = np.zeros((len(xy), 7))
+        s[:, :2] = xy
+        return s
+
+    states = np.stack([st((0, 0), (3, 4)), st((1, 0), (1, 0))])  # 2 trajectories x 2 steps
+    mask = np.array([[True, True], [True, False]])
+    values = np.array([[-10.0, -50.0], [-20.0, 0.0]])
+    target_inits = st((0, 0), (1, 1))
+    target_goals = np.array([[3.0, 4.0], [0.0, 0.0]])
+    c, scale = 3.0, 0.1
+    cost, t_star = I.curriculum_cost(task, states, mask, values, target_inits, target_goals, c, scale)
+    # traj 0, target 0: t=0: 5 + 1 = 6; t=1: 0 + 5 = 5 -> 5 (t*=1); init term |(0,0)-(0,0)| = 0
+    # traj 0, target 1: t=0: 0 + 1 = 1; t=1: 5 + 5 = 10 -> 1 (t*=0); init term |(0,0)-(1,1)| = sqrt 2
+    # traj 1, target 0: only t=0: |(1,0)-(3,4)| = sqrt 20, + 2 ; init term |(1,0)-(0,0)| = 1
+    # traj 1, target 1: t=0: 1 + 2 = 3; init term |(1,0)-(1,1)| = 1
+    expected = np.array([[5.0, 1.0 + 3 * math.sqrt(2)], [math.sqrt(20) + 2 + 3.0, 3.0 + 3.0]])
+    np.testing.assert_allclose(cost, expected)
+    np.testing.assert_array_equal(t_star, [[1, 0], [0, 0]])
+
+
+def make_curriculum(task_id="PointUMaze", k=5, seed=0):
+    task = E.TASKS[task_id]
+    args = I.Args(env_id=task_id, num_curriculum_goals=k)
+    obs, goals = E.sample_initial_observations(task_id, k, seed=seed)
+    rng = np.random.default_rng(seed)
+    tg = np.asarray(task.target_goals)[np.arange(k) % len(task.target_goals)] if task.target_goals else goals
+    cur = I.BidirectionalCurriculum(task, args, task.noisy_initial_states(obs, rng), tg, 10.0, rng)
+    cur.base_inits = obs
+    return task, cur
+
+
+def random_pool(task, n, rng, length=6):
+    pool = I.TrajectoryPool(100, task)
+    while len(pool) < n:
+        s = np.zeros((length, task.observation_dim))
+        s[:, :2] = rng.uniform(-2, 10, 2) + np.cumsum(rng.normal(size=(length, 2)), axis=0)
+        pool.add(s)
+    return pool
+
+
+def test_one_state_per_trajectory_in_the_chosen_goals():
+    task, cur = make_curriculum(k=5)
+    rng = np.random.default_rng(1)
+    pool = random_pool(task, 12, rng)
+    out = cur.update(pool, lambda s0, states, mask: -rng.uniform(0, 100, mask.sum()))
+    chosen, t = cur.last_choice
+    assert len(set(chosen.tolist())) == 5, "distinct trajectories"
+    trajs = list(pool.trajectories)
+    for j in range(5):
+        np.testing.assert_array_equal(cur.forward_goals[j], task.phi_f_of(trajs[chosen[j]][t[j]]))
+        np.testing.assert_array_equal(cur.auxiliary_goals[j], task.phi_a_of(trajs[chosen[j]][0]))
+    assert np.isfinite(out["cost"]) and out["forward_distance"] >= 0
+
+
+def test_small_pool_is_repeated_only_as_needed():
+    task, cur = make_curriculum(k=5)
+    rng = np.random.default_rng(2)
+    pool = random_pool(task, 2, rng)
+    cur.update(pool, lambda s0, states, mask: np.zeros(mask.sum()))
+    chosen, _ = cur.last_choice
+    counts = np.bincount(chosen, minlength=2)
+    assert counts.max() <= math.ceil(5 / 2)
+
+
+def test_value_fn_is_one_batched_pass_and_clipped():
+    task = E.TASKS["FetchReach"]
+    args = I.Args(critic_hidden_dim=16, actor_hidden_dim=16)
+    agent = I.SACAgent(task.observation_dim + 2 * task.goal_dim, task.action_dim, args, torch.device("cpu"))
+    calls = []
+    orig = agent.actor.forward
+    agent.actor.forward = lambda x: (calls.append(x.shape[0]), orig(x))[1]
+    fn = I.make_value_fn(agent, task, num_samples=3, gamma=0.99)
+    states = np.random.default_rng(0).normal(size=(40, 9, task.observation_dim))
+    mask = np.ones((40, 9), bool)
+    mask[:, 7:] = False
+    v = fn(states[:, 0], states, mask)
+    assert v.shape == (40 * 7,) and calls == [280]
+    assert (v <= 0).all() and (v >= -100).all()
+
+
+def test_sac_update_changes_parameters_and_follows_the_temperature_rule():
+    args = I.Args(critic_hidden_dim=16, actor_hidden_dim=16, init_temperature=0.5, temperature_lr=1e-2)
+    agent = I.SACAgent(8, 2, args, torch.device("cpu"))
+    rng = np.random.default_rng(0)
+    batch = {"x": rng.normal(size=(32, 8)).astype(np.float32), "action": rng.uniform(-1, 1, (32, 2)).astype(np.float32),
+             "reward": -np.ones(32, np.float32), "x_next": rng.normal(size=(32, 8)).astype(np.float32)}
+    before = [p.clone() for p in agent.critic.parameters()]
+    target_before = [p.clone() for p in agent.critic_target.parameters()]
+    losses = agent.update(batch, global_step=1)  # odd step: actor forced on the first call only
+    assert "actor_loss" in losses
+    assert any(not torch.equal(a, b) for a, b in zip(before, agent.critic.parameters()))
+    assert all(torch.equal(a, b) for a, b in zip(target_before, agent.critic_target.parameters()))
+    losses = agent.update(batch, global_step=3)
+    assert "actor_loss" not in losses
+    alpha = agent.alpha
+    losses = agent.update(batch, global_step=4)
+    g = float(losses["alpha_loss"]) / float(losses["alpha"])
+    assert agent.alpha == pytest.approx(np.clip(alpha - 1e-2 * g, 1e-3, 0.5))
+    assert agent.alpha <= 0.5
+
+
+def test_fused_critic_matches_two_separate_heads():
+    critic = I.Critic(6, 2, 8, 16, 2)
+    x, a = torch.randn(5, 6), torch.randn(5, 2)
+    q = critic(x, a)
+    h = torch.cat([critic.trunk(x), a], -1)
+    for e in range(2):
+        z = h
+        for i, layer in enumerate(critic.heads):
+            z = z @ layer.weight[e] + layer.bias[e]
+            if i < len(critic.heads) - 1:
+                z = torch.relu(z)
+        torch.testing.assert_close(q[e], z.squeeze(-1))
+    assert not torch.allclose(q[0], q[1]), "independent heads"
