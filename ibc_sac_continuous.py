@@ -443,14 +443,17 @@ def curriculum_cost(task, states, mask, values, target_inits, target_goals, c, v
 class BidirectionalCurriculum:
     """K forward goals and K auxiliary goals, re-chosen by the matching of Eq. (hgg)."""
 
-    def __init__(self, task, args: Args, target_inits, target_goals, max_dis, rng):
+    def __init__(self, task, args: Args, initial_observations, target_goals, max_dis, rng):
         self.task, self.args, self.rng = task, args, rng
-        self.target_inits, self.target_goals = target_inits, target_goals
+        # T*: rho_0,tar = rho_0 observations + noise (redrawn per update for the EARL tasks), rho_tar
+        self.initial_observations = initial_observations
+        self.target_inits = task.noisy_initial_states(initial_observations, rng)
+        self.target_goals = target_goals
         self.max_dis = max_dis
         # Before the first update the goals sit near rho_0 (easy goals, as the released code):
         # phi(s0) + N(0, delta^2) on the used goal dims.
-        self.forward_goals = self._jitter(task.phi_f_of(target_inits), "forward")
-        self.auxiliary_goals = self._jitter(task.phi_a_of(target_inits), "auxiliary")
+        self.forward_goals = self._jitter(task.phi_f_of(self.target_inits), "forward")
+        self.auxiliary_goals = self._jitter(task.phi_a_of(self.target_inits), "auxiliary")
         # The released code scales the value bias by (1 - gamma) * max_dis / L, i.e. it applies
         # the paper's -V/L to the *normalised* value (1 - gamma) V in [-1, 0] and distance d / max_dis,
         # the units in which L = 5 (Table 2) is meaningful.  The literal paper form is -V/L with V in
@@ -473,7 +476,7 @@ class BidirectionalCurriculum:
         t0 = time.perf_counter()
         task = self.task
         if task.redraw_targets_each_update:  # EARL envs: rho_0,tar redrawn at every update
-            self.target_inits = task.noisy_initial_states(self.base_inits, self.rng)
+            self.target_inits = task.noisy_initial_states(self.initial_observations, self.rng)
         trajs = list(pool.trajectories)
         if not trajs:  # nothing to match yet: use T* itself
             self.forward_goals = self.target_goals.copy()
@@ -644,10 +647,8 @@ def train(args: Args, env=None, eval_env=None):
         target_goals = eval_goals  # K samples of the evaluation goal distribution, fixed for the run
     else:
         target_goals = np.asarray(task.target_goals)[np.arange(k) % len(task.target_goals)]
-    target_inits = task.noisy_initial_states(init_obs, rng)
     max_dis = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], target_goals[None]).max())
-    curriculum = BidirectionalCurriculum(task, args, target_inits, target_goals, max_dis, rng)
-    curriculum.base_inits = init_obs
+    curriculum = BidirectionalCurriculum(task, args, init_obs, target_goals, max_dis, rng)
     pool = TrajectoryPool(args.curriculum_pool_size, task)
     value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma)
 
@@ -781,6 +782,7 @@ def train(args: Args, env=None, eval_env=None):
         env.close()
         eval_env.close()
     stats["run_name"] = run_name
+    stats["losses"] = {m: {key: float(v) for key, v in ls.items()} for m, ls in losses.items()}
     stats["deployed_policy_metric"] = deployed_policy_metric
     return stats
 

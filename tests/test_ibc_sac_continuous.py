@@ -263,8 +263,7 @@ def make_curriculum(task_id="PointUMaze", k=5, seed=0):
     obs, goals = E.sample_initial_observations(task_id, k, seed=seed)
     rng = np.random.default_rng(seed)
     tg = np.asarray(task.target_goals)[np.arange(k) % len(task.target_goals)] if task.target_goals else goals
-    cur = I.BidirectionalCurriculum(task, args, task.noisy_initial_states(obs, rng), tg, 10.0, rng)
-    cur.base_inits = obs
+    cur = I.BidirectionalCurriculum(task, args, obs, tg, 10.0, rng)
     return task, cur
 
 

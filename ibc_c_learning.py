@@ -1,0 +1,823 @@
+# IBC, reward-free: the non-episodic loop and bidirectional curriculum of IBC (Kim, Cho & Kim,
+# ICML 2023, Section 5.3 "Towards Reward-free Operation") with C-learning agents (Eysenbach,
+# Salakhutdinov & Levine, ICLR 2021) in place of SAC.  The agents learn from future-state
+# classification and never see the environment reward; success thresholds are used only by the
+# switching rule and for reporting.  CleanRL-style single file, repeated from
+# ibc_sac_continuous.py on purpose: Args -> networks -> replay -> curriculum -> loop -> evaluation.
+#
+#   python ibc_c_learning.py --env-id FetchReach                 # the paper's variant (no curriculum)
+#   python ibc_c_learning.py --env-id FetchReach --curriculum    # with the bidirectional curriculum
+#
+# The paper did not add the curriculum to this variant and the authors released no code for it;
+# --curriculum is our addition.  C-learning follows its official code (spec/c_learning.md).
+import collections
+import math
+import os
+import random
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Literal, Optional
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import tyro
+
+import envs_reset_free
+from matching import matching_cost, min_cost_matching
+
+
+@dataclass
+class Args:
+    exp_name: str = os.path.basename(__file__)[: -len(".py")]
+    """the name of this experiment (part of the run name)"""
+    seed: int = 1
+    """seed of the experiment (python, numpy, torch and the envs)"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True`"""
+    cuda: bool = True
+    """if toggled, use CUDA when it is available"""
+    track: bool = False
+    """if toggled, also log to Weights and Biases (needs `pip install wandb`)"""
+    wandb_project_name: str = "ibc"
+    """the wandb project name"""
+    wandb_entity: Optional[str] = None
+    """the entity (team) of the wandb project"""
+    capture_video: bool = False
+    """if toggled, record the first evaluation episode of every evaluation to `videos/<run-name>/`"""
+    save_model: bool = False
+    """if toggled, save both agents to `runs/<run-name>/<exp-name>.cleanrl_model` (also on a crash)"""
+
+    # ---- environment and budget -------------------------------------------------------------
+    env_id: str = "FetchPush"
+    """the task: FetchPush, FetchPickAndPlace, FetchReach, PointUMaze, TabletopManipulation, SawyerDoor (or SawyerDoorVel)"""
+    total_timesteps: Optional[int] = None
+    """total environment steps (default: the task table's budget, 1e6 or 2e6)"""
+    eval_frequency: int = 10000
+    """evaluate the forward policy every this many environment steps (and at step 0 and the end)"""
+    num_eval_episodes: int = 20
+    """episodes per evaluation"""
+    log_frequency: int = 1000
+    """print a progress line and log losses every this many environment steps"""
+
+    # ---- C-learning (official code defaults, spec c_learning §2.2) ---------------------------
+    critic_hidden_dim: int = 256
+    """width of the classifier's hidden layers"""
+    critic_hidden_depth: int = 2
+    """number of hidden layers of each classifier head"""
+    critic_target_tau: float = 0.005
+    """soft-update coefficient of the target classifiers"""
+    critic_target_update_frequency: int = 1
+    """update the target classifiers when the global step is a multiple of this"""
+    actor_hidden_dim: int = 256
+    """width of the actor's hidden layers"""
+    actor_hidden_depth: int = 2
+    """number of hidden layers of the actor"""
+    actor_update_frequency: int = 1
+    """update the actor when the global step is a multiple of this"""
+    batch_size: int = 256
+    """batch size of both agents"""
+    gamma: float = 0.99
+    """discount of the future-state distribution"""
+    learning_rate: float = 3e-4
+    """Adam learning rate of actor and classifier"""
+    w_clipping: float = 20.0
+    """clip of the bootstrapped importance weight w = C/(1-C) (later official default; 1/(1-gamma)=100 originally)"""
+    relabel_next_prob: float = 0.5
+    """fraction of each batch whose goal is the next state (positives); the rest get random replay goals"""
+    actor_loss: Literal["C", "logC"] = "C"
+    """actor objective: maximise min C (official default) or log min C (the paper's form)"""
+    buffer_size: int = 1_000_000
+    """capacity of each agent's replay buffer (transitions)"""
+    random_steps: int = 10000
+    """uniformly random actions for the first this many steps"""
+    learning_starts: int = 10000
+    """no gradient updates before this global step"""
+    bf16: bool = False
+    """if toggled, run the network matmuls under bfloat16 autocast (fast on CPUs with AMX)"""
+
+    # ---- bidirectional curriculum (Section 4.2), off by default here --------------------------
+    curriculum: bool = False
+    """add the bidirectional curriculum (our addition; the paper's reward-free variant has none)"""
+    curriculum_pool_size: int = 1000
+    """number of past forward attempts kept as curriculum candidates"""
+    num_curriculum_goals: int = 50
+    """K: size of the target sample T* and of the matched curriculum"""
+    curriculum_update_frequency: int = 20
+    """solve the matching of Eq. (hgg) after every this many forward attempts"""
+    curriculum_c: float = 3.0
+    """c of Eq. (hgg_cost): weight of the initial-state distance"""
+    lipschitz_l: float = 5.0
+    """L of Eq. (hgg_cost): the Lipschitz constant dividing the value bias"""
+    curriculum_value_samples: int = 10
+    """actions sampled per pool state to estimate the value proxy in the cost"""
+    value_scaling: Literal["released", "paper"] = "released"
+    """'released': -V*(1-gamma)*max_dis/L (normalised, as the released IBC code); 'paper': -V/L literally"""
+    matching_method: Literal["scipy", "mcmf"] = "scipy"
+    """solver of Eq. (hgg): scipy's linear_sum_assignment (fast) or our min-cost max-flow (same optimum)"""
+    goal_redraws: int = 2
+    """draws of a curriculum goal that is already satisfied at the current state before giving up"""
+
+    # ---- variants ------------------------------------------------------------------------------
+    auxiliary: bool = True
+    """use the auxiliary agent; --no-auxiliary is naive reset-free C-learning"""
+    always_auxiliary: bool = False
+    """activate the auxiliary agent after every forward attempt (FBRL), not only after failures"""
+    oracle: bool = False
+    """episodic C-learning: a true reset and an evaluation goal before every attempt"""
+
+
+def check_args(args: Args) -> list:
+    """Every invalid flag value or contradictory variant, as one message each."""
+    errors = []
+    positive = ["eval_frequency", "num_eval_episodes", "log_frequency", "critic_hidden_dim", "critic_hidden_depth",
+                "critic_target_update_frequency", "actor_hidden_dim", "actor_hidden_depth", "actor_update_frequency",
+                "batch_size", "buffer_size", "curriculum_pool_size", "num_curriculum_goals",
+                "curriculum_update_frequency", "curriculum_value_samples"]
+    for name in positive:
+        if getattr(args, name) <= 0:
+            errors.append(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
+    for name in ["random_steps", "learning_starts", "goal_redraws"]:
+        if getattr(args, name) < 0:
+            errors.append(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    if args.total_timesteps is not None and args.total_timesteps <= 0:
+        errors.append(f"--total-timesteps must be positive, got {args.total_timesteps}")
+    if args.batch_size > args.buffer_size:
+        errors.append(f"--batch-size {args.batch_size} is larger than --buffer-size {args.buffer_size}")
+    if args.batch_size < 2:
+        errors.append(f"--batch-size must be at least 2 (positives and random goals), got {args.batch_size}")
+    if not 0.0 < args.gamma < 1.0:
+        errors.append(f"--gamma must be in (0, 1), got {args.gamma}")
+    if not 0.0 < args.critic_target_tau <= 1.0:
+        errors.append(f"--critic-target-tau must be in (0, 1], got {args.critic_target_tau}")
+    if not 0.0 < args.relabel_next_prob < 1.0:
+        errors.append(f"--relabel-next-prob must be in (0, 1), got {args.relabel_next_prob}")
+    for name in ["learning_rate", "w_clipping", "lipschitz_l"]:
+        if getattr(args, name) <= 0:
+            errors.append(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
+    if args.curriculum_c < 0:
+        errors.append(f"--curriculum-c must be >= 0, got {args.curriculum_c}")
+    if args.curriculum and args.num_curriculum_goals > args.curriculum_pool_size:
+        errors.append(f"--num-curriculum-goals {args.num_curriculum_goals} exceeds --curriculum-pool-size "
+                      f"{args.curriculum_pool_size}: the matching needs at least K candidate trajectories")
+    if args.always_auxiliary and not args.auxiliary:
+        errors.append("--always-auxiliary contradicts --no-auxiliary")
+    if args.oracle and (args.always_auxiliary or not args.auxiliary):
+        errors.append("--oracle is episodic single-agent C-learning: it takes neither --always-auxiliary nor --no-auxiliary")
+    if args.oracle and args.curriculum:
+        errors.append("--oracle trains on the evaluation goals: it takes no --curriculum")
+    return errors
+
+
+# =============================================================================================
+# Networks (spec c_learning §1.1, §2.2): (256, 256) ReLU MLPs, Glorot-uniform init
+# =============================================================================================
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # TF-Agents leaves log sigma unclamped; the clamp is our safety margin
+
+
+def mlp(in_dim, hidden_dim, depth, out_dim):
+    layers, d = [], in_dim
+    for _ in range(depth):
+        layers += [nn.Linear(d, hidden_dim), nn.ReLU()]
+        d = hidden_dim
+    layers.append(nn.Linear(d, out_dim))
+    return nn.Sequential(*layers)
+
+
+def glorot_init(module):
+    if isinstance(module, nn.Linear):
+        nn.init.xavier_uniform_(module.weight)
+        nn.init.zeros_(module.bias)
+    elif isinstance(module, EnsembleLinear):
+        with torch.no_grad():
+            for e in range(module.weight.shape[0]):
+                nn.init.xavier_uniform_(module.weight[e])
+            module.bias.zero_()
+
+
+class EnsembleLinear(nn.Module):
+    """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
+
+    def __init__(self, ensemble_size, in_dim, out_dim):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(ensemble_size, in_dim, out_dim))
+        self.bias = nn.Parameter(torch.zeros(ensemble_size, 1, out_dim))
+
+    def forward(self, x):
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class Classifier(nn.Module):
+    """Twin classifiers C_k(s, a, g) = sigmoid(logit_k) as one fused ensemble.  Returns logits
+    (num_c, B): everything downstream works in logit space (spec c_learning §5.1)."""
+
+    def __init__(self, in_dim, act_dim, hidden_dim, depth, num_c=2):
+        super().__init__()
+        self.num_c = num_c
+        dims = [in_dim + act_dim] + [hidden_dim] * depth + [1]
+        self.layers = nn.ModuleList(EnsembleLinear(num_c, a, b) for a, b in zip(dims[:-1], dims[1:]))
+        self.apply(glorot_init)
+
+    def forward(self, x, action):
+        h = torch.cat([x, action], dim=-1)
+        h = h.unsqueeze(0).expand(self.num_c, *h.shape)
+        for i, layer in enumerate(self.layers):
+            h = layer(h)
+            if i < len(self.layers) - 1:
+                h = F.relu(h)
+        return h.squeeze(-1)
+
+
+class Actor(nn.Module):
+    """Tanh-squashed Gaussian policy pi(a | s, g), sigma = exp(raw) (clamped for safety)."""
+
+    def __init__(self, in_dim, act_dim, hidden_dim, depth):
+        super().__init__()
+        self.policy = mlp(in_dim, hidden_dim, depth, 2 * act_dim)
+        self.apply(glorot_init)
+
+    def forward(self, x):
+        mu, log_std = self.policy(x).chunk(2, dim=-1)
+        return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    @staticmethod
+    def squash(mu, log_std, eps):
+        """a = tanh(mu + sigma * eps) and log pi(a) summed over action dims."""
+        u = mu + log_std.exp() * eps
+        log_prob = (-0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        log_prob = log_prob - (2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))).sum(-1)
+        return torch.tanh(u), log_prob
+
+    def sample(self, x):
+        mu, log_std = self(x)
+        mu, log_std = mu.float(), log_std.float()
+        return self.squash(mu, log_std, torch.randn_like(mu))
+
+
+def c_learning_critic_loss(logits, target_logits_next, n_next, gamma, w_clipping):
+    """TD C-learning loss of one batch (spec c_learning §1.2), in logit space, for each twin:
+
+        L = 1/B [ sum_{i < n_next} (1 - gamma) * BCE(logit_i, 1)                       (next-state positives)
+                + sum_{i >= n_next} (1 + gamma w_i) * BCE(logit_i, gamma w_i / (1 + gamma w_i)) ]   (random goals)
+
+    with w_i = clip(C/(1-C), 0, w_max) = exp(min(min_k target_logit_k(s'_i, a'_i, g_i), log w_max)),
+    stop-gradient.  The second line equals -(gamma w log C + log(1 - C)).  Twin losses are
+    summed, then halved (the official critic_loss_weight 0.5).
+    logits: (num_c, B); target_logits_next: (num_c, B) at (s', a' ~ pi(s', g), g)."""
+    b = logits.shape[-1]
+    with torch.no_grad():
+        min_target = target_logits_next.min(dim=0).values.clamp(max=math.log(w_clipping))
+        w = min_target.exp()
+        labels = torch.sigmoid(min_target + math.log(gamma))  # = gamma w / (1 + gamma w)
+        weights = 1.0 + gamma * w
+        labels[:n_next] = 1.0
+        weights[:n_next] = 1.0 - gamma
+    bce = F.binary_cross_entropy_with_logits(logits, labels.expand_as(logits), reduction="none")  # (num_c, B)
+    return 0.5 * (weights * bce).sum() / b, w
+
+
+class CLearningAgent:
+    """One goal-conditioned C-learning agent (the forward or the auxiliary one)."""
+
+    def __init__(self, in_dim, act_dim, args: Args, device):
+        self.args, self.device = args, device
+        self.actor = Actor(in_dim, act_dim, args.actor_hidden_dim, args.actor_hidden_depth).to(device)
+        self.critic = Classifier(in_dim, act_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
+        self.critic_target = Classifier(in_dim, act_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_target.requires_grad_(False)
+        adam = dict(lr=args.learning_rate, eps=1e-8, fused=True)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), **adam)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), **adam)
+        self.num_updates = 0
+        self.autocast = dict(device_type=device.type, dtype=torch.bfloat16, enabled=args.bf16)
+
+    @torch.no_grad()
+    def act(self, x: np.ndarray, deterministic: bool) -> np.ndarray:
+        with torch.autocast(**self.autocast):
+            mu, log_std = self.actor(torch.as_tensor(x, dtype=torch.float32, device=self.device).unsqueeze(0))
+        mu, log_std = mu.float(), log_std.float()
+        a = torch.tanh(mu) if deterministic else Actor.squash(mu, log_std, torch.randn_like(mu))[0]
+        return a.clamp(-1.0, 1.0)[0].cpu().numpy()
+
+    def critic_loss(self, batch):
+        x, a, x_next = (torch.as_tensor(batch[k], dtype=torch.float32, device=self.device)
+                        for k in ("x", "action", "x_next"))
+        with torch.no_grad(), torch.autocast(**self.autocast):
+            a_next, _ = self.actor.sample(x_next)  # a' ~ pi(. | s', g) from the current actor
+            target_logits = self.critic_target(x_next, a_next).float()
+        with torch.autocast(**self.autocast):
+            logits = self.critic(x, a).float()
+        loss, w = c_learning_critic_loss(logits, target_logits, batch["n_next"], self.args.gamma, self.args.w_clipping)
+        return loss, logits, w
+
+    def update(self, batch: dict, global_step: int) -> dict:
+        args = self.args
+        # 1. classifier step
+        critic_loss, logits, w = self.critic_loss(batch)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_optimizer.step()
+        losses = dict(critic_loss=critic_loss.detach(), logit_mean=logits.detach().mean(), w_mean=w.mean())
+        # 2. actor step on all rows, through the just-updated online classifiers; no entropy term
+        if global_step % args.actor_update_frequency == 0 or self.num_updates == 0:
+            x = torch.as_tensor(batch["x"], dtype=torch.float32, device=self.device)
+            with torch.autocast(**self.autocast):
+                a_pi, logp = self.actor.sample(x)
+                min_logit = self.critic(x, a_pi).float().min(dim=0).values
+            objective = torch.sigmoid(min_logit) if args.actor_loss == "C" else F.logsigmoid(min_logit)
+            actor_loss = -objective.mean()
+            self.actor_optimizer.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            self.actor_optimizer.step()
+            losses.update(actor_loss=actor_loss.detach(), entropy=-logp.detach().mean())
+        # 3. Polyak update of the target classifiers
+        if global_step % args.critic_target_update_frequency == 0:
+            with torch.no_grad():
+                for p, tp in zip(self.critic.parameters(), self.critic_target.parameters()):
+                    tp.lerp_(p, args.critic_target_tau)
+        self.num_updates += 1
+        return losses
+
+    def state_dict(self):
+        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+                "critic_target": self.critic_target.state_dict()}
+
+
+# =============================================================================================
+# Replay for C-learning: next-state positives and replay-marginal random goals, no rewards
+# =============================================================================================
+class CLearningReplayBuffer:
+    """Transitions (s, a, s') of finished attempts with the achieved goals phi(s), phi(s') of this
+    agent's goal map.  No reward is stored: C-learning never reads it.
+
+    A batch is ``[next | random]`` with one integer split n_next = round(B * relabel_next_prob):
+    rows [0, n_next) take g = phi(s') (label 1); rows [n_next, B) take g = phi(s_t) of a random
+    permutation of those same rows, i.e. goals from the replay marginal (spec c_learning §1.3)."""
+
+    def __init__(self, capacity, obs_dim, goal_dim, act_dim, relabel_next_prob, rng):
+        self.capacity, self.rng, self.relabel_next_prob = capacity, rng, relabel_next_prob
+        f = np.float32
+        self.obs, self.next_obs = np.zeros((capacity, obs_dim), f), np.zeros((capacity, obs_dim), f)
+        self.ag, self.next_ag = np.zeros((capacity, goal_dim), f), np.zeros((capacity, goal_dim), f)
+        self.action = np.zeros((capacity, act_dim), f)
+        self.total = 0
+
+    def __len__(self):
+        return min(self.total, self.capacity)
+
+    def add_attempt(self, obs, ag, action, next_obs, next_ag):
+        idx = np.arange(self.total, self.total + len(action)) % self.capacity
+        for name, value in (("obs", obs), ("ag", ag), ("action", action), ("next_obs", next_obs), ("next_ag", next_ag)):
+            getattr(self, name)[idx] = value
+        self.total += len(action)
+
+    def sample(self, batch_size):
+        i = self.rng.integers(0, len(self), size=batch_size)
+        n_next = int(round(batch_size * self.relabel_next_prob))
+        goal = np.empty_like(self.ag[i])
+        goal[:n_next] = self.next_ag[i[:n_next]]
+        goal[n_next:] = self.ag[i[n_next:]][self.rng.permutation(batch_size - n_next)]
+        return {
+            "x": np.concatenate([self.obs[i], goal], axis=1),
+            "action": self.action[i],
+            "x_next": np.concatenate([self.next_obs[i], goal], axis=1),
+            "n_next": n_next, "goal": goal, "index": i,
+        }
+
+
+def agent_input(obs: dict) -> np.ndarray:
+    """Classifier and policy see concat(s_full, g) (spec c_learning §3.1)."""
+    return np.concatenate([obs["observation"], obs["desired_goal"]])
+
+
+# =============================================================================================
+# Bidirectional curriculum (Section 4.2): trajectory pool, Eq. (hgg_cost), Eq. (hgg)
+# =============================================================================================
+class TrajectoryPool:
+    """FIFO pool of past forward attempts (states s_0 ... s_T).  Unlike the released code we keep
+    the final state s_T: the paper's trajectories run to s_{t_final}."""
+
+    def __init__(self, capacity, task):
+        self.trajectories = collections.deque(maxlen=capacity)
+        self.task = task
+
+    def add(self, states: np.ndarray) -> bool:
+        """Insert if the object (phi_f) or the agent (phi_a) moved during the attempt."""
+        t = self.task
+        moved = max(np.linalg.norm(t.phi_f_of(states[-1]) - t.phi_f_of(states[0])),
+                    np.linalg.norm(t.phi_a_of(states[-1]) - t.phi_a_of(states[0])))
+        if moved > t.pool_min_displacement:
+            self.trajectories.append(np.asarray(states, dtype=np.float64))
+            return True
+        return False
+
+    def __len__(self):
+        return len(self.trajectories)
+
+
+def curriculum_cost(task, states, mask, values, target_inits, target_goals, c, value_scale):
+    """The cost of Eq. (hgg_cost) for every (trajectory i, target j):
+
+        w_ij = c * ||phi_a(s0*_j) - phi_a(s_0^i)|| + min_t ( ||phi_f(s_g*_j) - phi_f(s_t^i)|| - value_scale * V_it )
+
+    states (N, T, obs_dim) padded trajectories with validity mask (N, T); values (N, T) =
+    V^{pi_f}(s_0^i, phi_f(s_t^i)).  Returns the cost (N, K) and the minimising t* (N, K)."""
+    goals = task.phi_f_of(states)  # (N, T, G)
+    dist = np.linalg.norm(goals[:, :, None, :] - target_goals[None, None], axis=-1)  # (N, T, K)
+    res = dist - value_scale * values[:, :, None]
+    res[~mask] = np.inf
+    t_star = res.argmin(axis=1)  # (N, K)
+    forward_term = np.take_along_axis(res, t_star[:, None, :], axis=1)[:, 0, :]
+    init_term = np.linalg.norm(task.phi_a_of(states[:, 0])[:, None, :] - task.phi_a_of(target_inits)[None], axis=-1)
+    return c * init_term + forward_term, t_star
+
+
+class BidirectionalCurriculum:
+    """K forward goals and K auxiliary goals, re-chosen by the matching of Eq. (hgg)."""
+
+    def __init__(self, task, args: Args, initial_observations, target_goals, max_dis, rng):
+        self.task, self.args, self.rng = task, args, rng
+        # T*: rho_0,tar = rho_0 observations + noise (redrawn per update for the EARL tasks), rho_tar
+        self.initial_observations = initial_observations
+        self.target_inits = task.noisy_initial_states(initial_observations, rng)
+        self.target_goals = target_goals
+        self.max_dis = max_dis
+        # Before the first update the goals sit near rho_0 (easy goals, as the released code):
+        # phi(s0) + N(0, delta^2) on the used goal dims.
+        self.forward_goals = self._jitter(task.phi_f_of(self.target_inits), "forward")
+        self.auxiliary_goals = self._jitter(task.phi_a_of(self.target_inits), "auxiliary")
+        # The released code scales the value bias by (1 - gamma) * max_dis / L, i.e. it applies
+        # the paper's -V/L to the *normalised* value (1 - gamma) V in [-1, 0] and distance d / max_dis,
+        # the units in which L = 5 (Table 2) is meaningful.  The literal paper form is -V/L with V in
+        # [-100, 0], which with L = 5 lets the value term (up to 20) swamp distances of ~0.3 m.
+        # We use the released scaling by default; --value-scaling paper gives the literal one.
+        if args.value_scaling == "released":
+            self.value_scale = (1.0 - args.gamma) * max_dis / args.lipschitz_l
+        else:
+            self.value_scale = 1.0 / args.lipschitz_l
+        self.last_choice = None  # (trajectory index, t*) per target, for inspection and tests
+
+    def _jitter(self, goals, mode):
+        t = self.task
+        n = len(t.phi_f if mode == "forward" else t.phi_a)
+        std = np.zeros(t.goal_dim)
+        std[:n] = t.threshold(mode)
+        return t.clip_goal(goals + self.rng.normal(size=goals.shape) * std, mode)
+
+    def update(self, pool: TrajectoryPool, value_fn) -> dict:
+        t0 = time.perf_counter()
+        task = self.task
+        if task.redraw_targets_each_update:  # EARL envs: rho_0,tar redrawn at every update
+            self.target_inits = task.noisy_initial_states(self.initial_observations, self.rng)
+        trajs = list(pool.trajectories)
+        if not trajs:  # nothing to match yet: use T* itself
+            self.forward_goals = self.target_goals.copy()
+            self.auxiliary_goals = task.phi_a_of(self.target_inits)
+            return {"update_seconds": time.perf_counter() - t0}
+        n, t_max = len(trajs), max(len(s) for s in trajs)
+        states = np.zeros((n, t_max, trajs[0].shape[1]))
+        mask = np.zeros((n, t_max), dtype=bool)
+        for i, s in enumerate(trajs):
+            states[i, : len(s)], mask[i, : len(s)] = s, True
+        states[~mask] = states[:, :1].repeat(t_max, axis=1)[~mask]  # pad with s_0: finite, masked out
+        values = np.zeros((n, t_max))
+        values[mask] = value_fn(states[:, 0], states, mask)  # one batched pass over all pool states
+        cost, t_star = curriculum_cost(task, states, mask, values, self.target_inits, self.target_goals,
+                                       self.args.curriculum_c, self.value_scale)
+        # Eq. (with_constraint): each trajectory supplies at most one state.  With fewer distinct
+        # trajectories than targets the matching is infeasible; like the released code we then
+        # repeat the pool (here only as often as needed: ceil(K / N) copies).
+        k = len(self.target_goals)
+        copies = max(1, math.ceil(k / n))
+        row_traj = np.tile(np.arange(n), copies)
+        rows = min_cost_matching(cost[row_traj], method=self.args.matching_method)  # Eq. (hgg)
+        chosen = row_traj[rows]
+        t_chosen = t_star[chosen, np.arange(k)]
+        self.forward_goals = task.phi_f_of(states[chosen, t_chosen])  # phi_f(s_t*) of the matched trajectory
+        self.auxiliary_goals = task.phi_a_of(states[chosen, 0])  # phi_a(s_0): where that attempt started
+        self.last_choice = (chosen, t_chosen)
+        return {
+            "cost": matching_cost(cost[row_traj], rows),
+            "forward_distance": float(np.mean(task.goal_distance(self.forward_goals, self.target_goals)) / self.max_dis),
+            "auxiliary_distance": float(np.mean(task.goal_distance(
+                self.auxiliary_goals, task.phi_a_of(self.target_inits))) / self.max_dis),
+            "update_seconds": time.perf_counter() - t0,
+        }
+
+    def sample(self, mode):
+        goals = self.forward_goals if mode == "forward" else self.auxiliary_goals
+        return self.task.noisy_goal(goals[self.rng.integers(len(goals))], mode, self.rng)
+
+
+def make_value_fn(agent: CLearningAgent, task, num_samples, gamma, chunk=16384):
+    """The value proxy of C-learning for Eq. (hgg_cost).
+
+    The classifier estimates C(s, a, g) = p+(g | s, a) / (p+(g | s, a) + p(g)): the probability
+    that g is a discounted-future state of (s, a) rather than a random replay state; its logit
+    is the log density ratio log p+(g|s,a)/p(g).  We use
+
+        V(s0, g) = -(1 - E_{a ~ pi_f}[min_k C_k(s0, a, g)]) / (1 - gamma)   in [-1/(1-gamma), 0],
+
+    the same range and orientation as the SAC value under -1/0 rewards (0: g is reached at once,
+    -1/(1-gamma): g is never reached), monotone in the log ratio, so the cost's value bias and its
+    scaling (--value-scaling) keep their meaning.  C, unlike the raw ratio, is bounded, so an
+    over-confident far-off logit cannot dominate the matching."""
+
+    @torch.no_grad()
+    def value_fn(s0, states, mask):
+        idx_i, _ = np.nonzero(mask)
+        x = np.concatenate([s0[idx_i], task.phi_f_of(states[mask])], axis=1)
+        out = np.empty(len(x))
+        for a in range(0, len(x), chunk):
+            xb = torch.as_tensor(x[a:a + chunk], dtype=torch.float32, device=agent.device)
+            with torch.autocast(**agent.autocast):
+                mu, log_std = agent.actor(xb)
+            mu, log_std = mu.float(), log_std.float()
+            eps = torch.randn((num_samples,) + mu.shape, device=agent.device)
+            act, _ = Actor.squash(mu, log_std, eps)
+            xr = xb.unsqueeze(0).expand(num_samples, *xb.shape).reshape(-1, xb.shape[-1])
+            with torch.autocast(**agent.autocast):
+                logit = agent.critic(xr, act.reshape(-1, act.shape[-1])).float().min(dim=0).values
+            c = torch.sigmoid(logit).view(num_samples, -1).mean(0)
+            out[a:a + chunk] = (-(1.0 - c) / (1.0 - gamma)).cpu().numpy()
+        return out
+
+    return value_fn
+
+
+def goals_image(task, curriculum, size=256):
+    """Curriculum figure without matplotlib: forward goals red, auxiliary goals blue, T* goals
+    green and rho_0,tar black, in the task's 2-D projections.  HWC uint8."""
+    fd, ad = list(task.plot_dims_f), list(task.plot_dims_a)
+    groups = [(curriculum.target_goals[:, fd], (0, 160, 0)), (task.phi_a_of(curriculum.target_inits)[:, ad], (0, 0, 0)),
+              (curriculum.forward_goals[:, fd], (220, 0, 0)), (curriculum.auxiliary_goals[:, ad], (0, 0, 220))]
+    pts = np.concatenate([g for g, _ in groups])
+    lo, hi = pts.min(0), pts.max(0)
+    span = np.maximum(hi - lo, 1e-6).max() * 1.1
+    centre = (lo + hi) / 2
+    img = np.full((size, size, 3), 255, np.uint8)
+    for p, colour in groups:
+        uv = ((p - centre) / span + 0.5) * (size - 1)
+        for u, v in uv.astype(int):
+            img[max(0, size - 1 - v - 2): size - v + 1, max(0, u - 2): u + 3] = colour
+    return img
+
+
+def next_mode(mode: str, succeeded: bool, use_auxiliary: bool, always_auxiliary: bool) -> str:
+    """The switching rule of Algorithm 1 (conditional activation, Section 4.1):
+    after the auxiliary agent, always the forward agent; after a successful forward attempt, the
+    forward agent again; after a failed one, the auxiliary agent (FBRL: after every one)."""
+    if mode == "auxiliary" or not use_auxiliary:
+        return "forward"
+    if always_auxiliary:
+        return "auxiliary"
+    return "forward" if succeeded else "auxiliary"
+
+
+# =============================================================================================
+# Evaluation: deterministic forward policy; success rate and normalised distance
+# =============================================================================================
+def evaluate(agent: CLearningAgent, eval_env, num_episodes, video_env=None):
+    """Success rate, return, and the normalised distance to the goal, averaged over episodes:
+
+        normalized_distance = ||phi_f(s_final) - g|| / ||phi_f(s_0) - g||
+
+    in the task's forward goal space, where s_0 is the episode's first and s_final its last
+    observation (the episode ends at the first success or at the eval horizon); an episode that
+    starts at its goal (||phi_f(s_0) - g|| = 0) counts as 0.  1 = no progress, 0 = at the goal."""
+    successes, returns, distances, frames = [], [], [], []
+    for ep in range(num_episodes):
+        env = video_env if (video_env is not None and ep == 0) else eval_env
+        obs, _ = env.reset()
+        d0 = float(np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]))
+        ret, success = 0.0, False
+        if env is video_env:
+            frames.append(env.render())
+        while True:
+            obs, r, terminated, truncated, info = env.step(agent.act(agent_input(obs), deterministic=True))
+            ret += r  # reported only; never used for learning
+            if env is video_env:
+                frames.append(env.render())
+            if terminated or truncated:
+                success = bool(info["is_success"])
+                break
+        d_final = float(np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]))
+        distances.append(d_final / d0 if d0 > 0 else 0.0)
+        successes.append(success)
+        returns.append(ret)
+    return float(np.mean(successes)), float(np.mean(returns)), float(np.mean(distances)), frames
+
+
+# =============================================================================================
+# Algorithm 1: the non-episodic loop
+# =============================================================================================
+def train(args: Args, env=None, eval_env=None):
+    task = envs_reset_free.get_task(args.env_id)
+    total_timesteps = args.total_timesteps or task.total_timesteps
+    run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    from torch.utils.tensorboard import SummaryWriter
+
+    if args.track:
+        import wandb
+
+        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                   config=vars(args), name=run_name, save_code=True)
+    writer = SummaryWriter(f"runs/{run_name}")
+    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
+
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    rng = np.random.default_rng(args.seed)
+
+    # ---- envs: the oracle trains episodically on the evaluation task ---------------------------
+    if env is None:
+        env = (envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env)(args.env_id, seed=args.seed)
+    if eval_env is None:
+        eval_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 10_000)
+    video_env = None
+    if args.capture_video:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        video_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 20_000, render_mode="rgb_array")
+        os.makedirs(f"videos/{run_name}", exist_ok=True)
+    in_dim = task.observation_dim + task.goal_dim
+    act_dim = task.action_dim
+
+    # ---- the two agents, each with its own replay buffer (no rewards stored) --------------------
+    modes = ("forward", "auxiliary") if (args.auxiliary and not args.oracle) else ("forward",)
+    agents = {m: CLearningAgent(in_dim, act_dim, args, device) for m in modes}
+    buffers = {m: CLearningReplayBuffer(args.buffer_size, task.observation_dim, task.goal_dim, act_dim,
+                                        args.relabel_next_prob, rng) for m in modes}
+
+    # ---- T* = (rho_0,tar, rho_tar): K target pairs (spec training_loop §3.1) --------------------
+    k = args.num_curriculum_goals
+    init_obs, eval_goals = envs_reset_free.sample_initial_observations(args.env_id, k, seed=args.seed + 30_000)
+    if task.target_goals is None:
+        target_goals = eval_goals  # K samples of the evaluation goal distribution, fixed for the run
+    else:
+        target_goals = np.asarray(task.target_goals)[np.arange(k) % len(task.target_goals)]
+    max_dis = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], target_goals[None]).max())
+    curriculum = BidirectionalCurriculum(task, args, init_obs, target_goals, max_dis, rng)
+    pool = TrajectoryPool(args.curriculum_pool_size, task)
+    value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma)
+
+    def draw_goal(mode, obs):
+        """A goal for the next attempt, redrawn while it is already satisfied at the current state
+        (spec training_loop §3.2): forward goals fall back to the task's own goal after
+        ``goal_redraws`` satisfied draws, auxiliary goals keep the last draw."""
+        achieved = task.phi(obs["observation"], mode)
+        for _ in range(max(1, args.goal_redraws)):
+            if mode == "forward":
+                goal = curriculum.sample(mode) if args.curriculum else env.sample_task_goal()
+            else:
+                goal = curriculum.sample(mode) if args.curriculum else \
+                    task.phi_a_of(curriculum.target_inits[rng.integers(len(curriculum.target_inits))])
+            if not task.is_success(achieved, goal, mode):
+                return goal
+        return env.sample_task_goal() if mode == "forward" else goal
+
+    # ---- state of the loop ------------------------------------------------------------------
+    stats = {"evaluations": [], "curriculum_updates": 0, "attempts": []}
+    recent_modes = collections.deque(maxlen=1000)  # 1 = auxiliary attempt (Fig. fb-ratio)
+    recent_forward_success = collections.deque(maxlen=100)
+    deployed_policy_metric = 0.0  # Eq. (arl) with J = success rate, J(pi*) = 1
+    last_eval_step, eval_success = 0, float("nan")
+    n_forward = 0  # finished forward attempts
+    losses = {}
+    start_time = time.time()
+
+    obs, _ = env.reset(seed=args.seed)  # s ~ rho_0, once (Algorithm 1, line 2)
+    mode = "forward"
+    if not args.oracle:
+        obs = env.set_goal(draw_goal(mode, obs), mode)
+    attempt = collections.defaultdict(list)
+    attempt["states"].append(obs["observation"])
+
+    def log_eval(step):
+        nonlocal deployed_policy_metric, last_eval_step, eval_success
+        success, ret, distance, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes, video_env)
+        deployed_policy_metric += (1.0 - success) * (step - last_eval_step)
+        last_eval_step, eval_success = step, success
+        writer.add_scalar("eval/success_rate", success, step)
+        writer.add_scalar("eval/return", ret, step)
+        writer.add_scalar("eval/deployed_policy_metric", deployed_policy_metric, step)
+        writer.add_scalar("eval/normalized_distance", distance, step)
+        stats["evaluations"].append((step, success, ret, distance))
+        if frames:
+            import imageio
+
+            imageio.mimsave(f"videos/{run_name}/eval_step{step}.mp4", frames, fps=25)
+        print(f"[eval] step {step:>9d} | success {success:.2f} | normalized distance {distance:.3f} | "
+              f"D(A) {deployed_policy_metric:.0f}",
+              flush=True)
+
+    try:
+        for global_step in range(total_timesteps):
+            if global_step % args.eval_frequency == 0:
+                log_eval(global_step)
+            agent, buffer = agents[mode], buffers[mode]
+
+            # ---- act, then update only the acting agent (one gradient step per env step) ------
+            x = agent_input(obs)
+            if global_step < args.random_steps:
+                action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+            else:
+                action = agent.act(x, deterministic=False)
+            if global_step >= args.learning_starts and len(buffer) > 0:
+                losses.setdefault(mode, {}).update(agent.update(buffer.sample(args.batch_size), global_step))
+
+            next_obs, _reward, terminated, truncated, info = env.step(action)  # the reward is never used
+            for key, value in (("obs", obs["observation"]), ("ag", obs["achieved_goal"]),
+                               ("action", action), ("next_obs", next_obs["observation"]),
+                               ("next_ag", next_obs["achieved_goal"])):
+                attempt[key].append(value)
+            attempt["states"].append(next_obs["observation"])
+            obs = next_obs
+
+            # ---- attempt boundary: success or attempt length (the env never ends one itself) ---
+            # success thresholds enter only here (the switching rule) and in reporting
+            succeeded = bool(info["is_success"])
+            hard_reset = truncated and not args.oracle
+            if succeeded or len(attempt["action"]) >= task.attempt_length or truncated or terminated:
+                buffer.add_attempt(*(np.asarray(attempt[k]) for k in ("obs", "ag", "action", "next_obs", "next_ag")))
+                recent_modes.append(mode == "auxiliary")
+                stats["attempts"].append((mode, succeeded, len(attempt["action"])))
+                if mode == "forward":
+                    n_forward += 1
+                    recent_forward_success.append(succeeded)
+                    pool.add(np.asarray(attempt["states"]))
+
+                if args.oracle or hard_reset:
+                    # a true reset: the oracle before every attempt; reset-free runs only at the
+                    # env's hard-reset horizon (EARL's occasional resets), which skips the switch
+                    obs, _ = env.reset()
+                    mode = "forward"
+                else:
+                    # Algorithm 1, lines 12-14: update T-hat once every N forward attempts
+                    if args.curriculum and mode == "forward" and n_forward % args.curriculum_update_frequency == 0:
+                        c = curriculum.update(pool, value_fn)
+                        stats["curriculum_updates"] += 1
+                        for key, value in c.items():
+                            writer.add_scalar(f"curriculum/{key}", value, global_step)
+                        writer.add_image("curriculum/goals", goals_image(task, curriculum), global_step, dataformats="HWC")
+                    # Algorithm 1, lines 15-17: the switching rule
+                    mode = next_mode(mode, succeeded, "auxiliary" in agents, args.always_auxiliary)
+                    obs = env.set_goal(draw_goal(mode, obs), mode)
+                attempt = collections.defaultdict(list)
+                attempt["states"].append(obs["observation"])
+
+            # ---- logging ---------------------------------------------------------------------
+            step = global_step + 1
+            if step % args.log_frequency == 0:
+                sps = int(step / (time.time() - start_time))
+                writer.add_scalar("charts/SPS", sps, step)
+                aux_ratio = float(np.mean(recent_modes)) if recent_modes else 0.0
+                fwd_success = float(np.mean(recent_forward_success)) if recent_forward_success else 0.0
+                writer.add_scalar("charts/auxiliary_episode_ratio", aux_ratio, step)
+                writer.add_scalar("charts/forward_attempt_success", fwd_success, step)
+                for m, ls in losses.items():
+                    for key, value in ls.items():
+                        writer.add_scalar(f"losses/{m}_{key}", float(value), step)
+                print(f"step {step:>9d}/{total_timesteps} | SPS {sps:5d} | eval success {eval_success:.2f} | "
+                      f"forward attempt success {fwd_success:.2f} | auxiliary ratio {aux_ratio:.2f}", flush=True)
+        log_eval(total_timesteps)
+    except KeyboardInterrupt:
+        print("interrupted: closing the logs" + (" and saving the model" if args.save_model else ""), flush=True)
+        raise
+    finally:
+        if args.save_model:
+            os.makedirs(f"runs/{run_name}", exist_ok=True)
+            path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
+            torch.save({m: a.state_dict() for m, a in agents.items()} | {"args": asdict(args)}, path)
+            print(f"model saved to {path}", flush=True)
+        writer.close()
+        env.close()
+        eval_env.close()
+    stats["run_name"] = run_name
+    stats["losses"] = {m: {key: float(v) for key, v in ls.items()} for m, ls in losses.items()}
+    stats["deployed_policy_metric"] = deployed_policy_metric
+    return stats
+
+
+def main(argv=None):
+    args = tyro.cli(Args, args=argv)
+    try:
+        envs_reset_free.get_task(args.env_id)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    errors = check_args(args)
+    if errors:
+        for e in errors:
+            print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+    return train(args)
+
+
+if __name__ == "__main__":
+    main()

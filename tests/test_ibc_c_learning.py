@@ -1,0 +1,165 @@
+"""ibc_c_learning.py: smoke runs on every env (with and without the curriculum) and units."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import envs_reset_free as E
+import ibc_c_learning as C
+import ibc_sac_continuous as S
+from helpers import TINY, read_events, run_script
+
+SCRIPT = "ibc_c_learning.py"
+SHORT = TINY + ["--total-timesteps", "400"]  # later flags win
+TAGS = {"eval/success_rate", "eval/normalized_distance", "eval/return", "eval/deployed_policy_metric",
+        "charts/SPS", "charts/auxiliary_episode_ratio", "charts/forward_attempt_success",
+        "losses/forward_critic_loss", "losses/forward_actor_loss"}
+CURRICULUM_TAGS = {"curriculum/cost", "curriculum/forward_distance", "curriculum/auxiliary_distance",
+                   "curriculum/update_seconds"}
+
+
+@pytest.mark.parametrize("curriculum", [False, True])
+@pytest.mark.parametrize("env_id", E.ALL_ENV_IDS)
+def test_smoke_every_env(tmp_path, env_id, curriculum):
+    res = run_script(SCRIPT, SHORT + ["--env-id", env_id] + (["--curriculum"] if curriculum else []), cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    scalars, images, _ = read_events(tmp_path)
+    assert TAGS <= set(scalars), TAGS - set(scalars)
+    assert [s for s, _ in scalars["eval/success_rate"]] == [0, 200, 400]
+    assert all(v >= 0 for _, v in scalars["eval/normalized_distance"])
+    if curriculum:
+        assert CURRICULUM_TAGS <= set(scalars) and "curriculum/goals" in images
+    else:
+        assert not CURRICULUM_TAGS & set(scalars)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--oracle", "--curriculum"], "--oracle trains on the evaluation goals"),
+        (["--relabel-next-prob", "1.0"], "--relabel-next-prob must be in (0, 1)"),
+        (["--env-id", "Door"], "unknown env id 'Door'"),
+        (["--w-clipping", "0"], "--w-clipping must be positive"),
+    ],
+)
+def test_bad_flags(tmp_path, extra, message):
+    res = run_script(SCRIPT, extra, cwd=tmp_path, timeout=60)
+    assert res.returncode == 2 and message in res.stderr
+
+
+def test_critic_loss_equals_the_formula_on_a_hand_computed_batch():
+    gamma, w_max, n_next = 0.9, 5.0, 2
+    logits = torch.tensor([[0.5, -1.0, 2.0, -0.3, 0.1], [0.2, 0.4, -2.0, 1.5, -0.7]])
+    target = torch.tensor([[1.0, 0.0, 3.0, -1.0, 0.3], [0.5, 2.0, 2.5, -2.0, 0.6]])
+    loss, w = C.c_learning_critic_loss(logits, target, n_next, gamma, w_max)
+
+    sig = lambda z: 1.0 / (1.0 + math.exp(-z))  # noqa: E731
+    total = 0.0
+    ws = []
+    for i in range(5):
+        wi = min(math.exp(min(target[0, i].item(), target[1, i].item())), w_max)
+        ws.append(wi)
+        for k in range(2):
+            c = sig(logits[k, i].item())
+            if i < n_next:  # next-state positive, weight (1 - gamma)
+                total += (1 - gamma) * -math.log(c)
+            else:  # random goal: -(gamma w log C + log(1 - C))
+                total += -(gamma * wi * math.log(c) + math.log(1 - c))
+    expected = 0.5 * total / 5
+    assert loss.item() == pytest.approx(expected, rel=1e-5)
+    np.testing.assert_allclose(w.numpy(), ws, rtol=1e-6)
+    assert ws[2] == w_max, "clipped"
+
+
+def test_buffer_split_next_positives_and_replay_marginal_negatives():
+    rng = np.random.default_rng(0)
+    buf = C.CLearningReplayBuffer(100, 3, 2, 1, 0.5, rng)
+    obs = np.arange(30, dtype=float).reshape(10, 3)
+    ag = obs[:, :2] + 0.5
+    buf.add_attempt(obs, ag, np.zeros((10, 1)), obs + 100, ag + 100)
+    b = buf.sample(16)
+    assert b["n_next"] == 8
+    i = b["index"]
+    np.testing.assert_array_equal(b["goal"][:8], buf.next_ag[i[:8]])
+    # random goals are achieved goals of the batch's own random rows, shuffled
+    assert sorted(map(tuple, b["goal"][8:])) == sorted(map(tuple, buf.ag[i[8:]]))
+    np.testing.assert_array_equal(b["x"][:, 3:], b["goal"])
+    np.testing.assert_array_equal(b["x_next"][:, :3], buf.next_obs[i])
+
+
+class CorruptRewardEnv(E.ResetFreeGoalEnv):
+    """PointUMaze whose rewards -- from step() and from compute_reward() -- are garbage."""
+
+    def __init__(self):
+        super().__init__(E.TASKS["PointUMaze"], E.PointUMazeCore(), episodic=False, seed=0)
+        self.garbage = np.random.default_rng(123)
+
+    def step(self, action):
+        obs, r, te, tr, info = super().step(action)
+        return obs, float(self.garbage.normal() * 50), te, tr, info
+
+    def compute_reward(self, achieved_goal, desired_goal, info=None):
+        return self.garbage.normal(size=np.shape(achieved_goal)[:-1]) * 50
+
+
+def final_losses(module, env, tmp_path):
+    args = module.Args(env_id="PointUMaze", total_timesteps=260, eval_frequency=10**6, num_eval_episodes=1,
+                       critic_hidden_dim=16, actor_hidden_dim=16, batch_size=16, learning_starts=60,
+                       random_steps=30, log_frequency=10**6, seed=3)
+    torch.manual_seed(0)
+    stats = module.train(args, env=env, eval_env=E.make_eval_env("PointUMaze"))
+    return stats["losses"]
+
+
+def test_learner_never_reads_the_reward(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    clean = final_losses(C, E.make_env("PointUMaze", seed=0), tmp_path)
+    corrupt = final_losses(C, CorruptRewardEnv(), tmp_path)
+    assert clean["forward"] and clean == corrupt
+    # control: the SAC learner does read rewards, and the same corruption changes its losses
+    clean_sac = final_losses(S, E.make_env("PointUMaze", seed=0), tmp_path)
+    corrupt_sac = final_losses(S, CorruptRewardEnv(), tmp_path)
+    assert clean_sac["forward"]["qf_loss"] != corrupt_sac["forward"]["qf_loss"]
+
+
+class ScriptedAgent:
+    """Moves the tabletop hand +x for ``n`` steps without grasping, then stands still."""
+
+    def __init__(self, n):
+        self.n, self.t = n, 0
+
+    def act(self, x, deterministic):
+        self.t += 1
+        return np.array([1.0 if self.t <= self.n else 0.0, 0.0, -1.0])
+
+
+def test_normalized_distance_on_a_scripted_episode():
+    env = E.make_eval_env("TabletopManipulation", seed=0)
+    probe = E.make_eval_env("TabletopManipulation", seed=0)
+    obs0, _ = probe.reset()  # same seed: the same goal the evaluation will draw
+    d0 = np.linalg.norm(obs0["achieved_goal"] - obs0["desired_goal"])
+    success, ret, dist, _ = C.evaluate(ScriptedAgent(5), env, 1)
+    assert not success and ret == -200.0
+    # hand moved 5 x 0.2 = 1.0 along x; mug untouched
+    assert dist == pytest.approx(math.sqrt(1.0 + d0**2) / d0, rel=1e-12)
+    env = E.make_eval_env("TabletopManipulation", seed=0)
+    assert C.evaluate(ScriptedAgent(0), env, 3)[2] == pytest.approx(1.0)
+
+
+def test_value_proxy_range_and_monotonicity():
+    task = E.TASKS["FetchReach"]
+    args = C.Args(critic_hidden_dim=16, actor_hidden_dim=16)
+    agent = C.CLearningAgent(task.observation_dim + task.goal_dim, task.action_dim, args, torch.device("cpu"))
+    fn = C.make_value_fn(agent, task, num_samples=4, gamma=0.99)
+    states = np.random.default_rng(0).normal(size=(10, 5, task.observation_dim))
+    v = fn(states[:, 0], states, np.ones((10, 5), bool))
+    assert v.shape == (50,) and (v <= 0).all() and (v >= -100).all()
+    # a classifier that is sure (huge logits) gives V -> 0, an unsure one V -> -1/(1-gamma)
+    with torch.no_grad():
+        agent.critic.layers[-1].bias.fill_(50.0)
+    assert np.allclose(fn(states[:, 0], states, np.ones((10, 5), bool)), 0.0, atol=1e-6)
+    with torch.no_grad():
+        agent.critic.layers[-1].bias.fill_(-50.0)
+    assert np.allclose(fn(states[:, 0], states, np.ones((10, 5), bool)), -100.0, atol=1e-4)
