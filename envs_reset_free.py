@@ -883,27 +883,26 @@ def _clip(g, lo=None, hi=None):
 _PUSH_BOX = {0: (1.19786948, 1.49786948), 1: (0.59894948, 0.89894948)}  # authors' clips (qpos numbers)
 _FETCH_INIT_CLIP = (((2,), 0.42, 1.0), ((3,), 1.19786948, 1.49786948), ((4,), 0.59894948, 0.89894948))
 
+# Push and Pick&Place differ only in the block's z range (on the table / up to 1 m).
+_fetch_block_common = dict(
+    observation_dim=25, action_dim=4, phi_f=(3, 4, 5), phi_a=(0, 1, 2), threshold_f=0.05, threshold_a=0.05,
+    attempt_length=50, hard_reset_horizon=100_000, eval_horizon=50, total_timesteps=2_000_000, num_targets=50,
+    target_goals=None, redraw_targets_each_update=False, init_target_noise=0.05,
+    goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3, goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
+    pool_min_displacement=0.01,
+)
+
 TASKS = {
     "FetchPush": Task(
-        env_id="FetchPush", observation_dim=25, action_dim=4, phi_f=(3, 4, 5), phi_a=(0, 1, 2),
-        threshold_f=0.05, threshold_a=0.05, attempt_length=50, hard_reset_horizon=100_000,
-        eval_horizon=50, total_timesteps=2_000_000, num_targets=50, target_goals=None,
-        redraw_targets_each_update=False, init_target_noise=0.05,
+        env_id="FetchPush", **_fetch_block_common,
         init_target_clip=_FETCH_INIT_CLIP + (((5,), 0.42, 0.43),),
-        goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3,
-        goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 0.43)}), goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
-        pool_min_displacement=0.01,
+        goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 0.43)}),
         description="push the block to a goal on the table; the block lives in a +-0.15 m box",
     ),
     "FetchPickAndPlace": Task(
-        env_id="FetchPickAndPlace", observation_dim=25, action_dim=4, phi_f=(3, 4, 5), phi_a=(0, 1, 2),
-        threshold_f=0.05, threshold_a=0.05, attempt_length=50, hard_reset_horizon=100_000,
-        eval_horizon=50, total_timesteps=2_000_000, num_targets=50, target_goals=None,
-        redraw_targets_each_update=False, init_target_noise=0.05,
+        env_id="FetchPickAndPlace", **_fetch_block_common,
         init_target_clip=_FETCH_INIT_CLIP + (((5,), 0.42, 1.0),),
-        goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3,
-        goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 1.0)}), goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
-        pool_min_displacement=0.01,
+        goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 1.0)}),
         description="move the block to a goal on the table or in the air (half the goals)",
     ),
     "FetchReach": Task(

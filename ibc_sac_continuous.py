@@ -473,6 +473,11 @@ class BidirectionalCurriculum:
         return t.clip_goal(goals + self.rng.normal(size=goals.shape) * std, mode)
 
     def update(self, pool: TrajectoryPool, value_fn) -> dict:
+        """Re-choose the K forward and K auxiliary goals.  Returns what the scripts log:
+        the matching's total cost, ``forward_distance`` = mean_j ||g_f,j - g*_j|| / max_dis and
+        ``auxiliary_distance`` = mean_j ||g_a,j - phi_a(s0*_j)|| / max_dis (the average normalised
+        distance of the curriculum goals to their assigned targets, Fig. curriculum-visualize),
+        and the update's wall time."""
         t0 = time.perf_counter()
         task = self.task
         if task.redraw_targets_each_update:  # EARL envs: rho_0,tar redrawn at every update
@@ -674,6 +679,7 @@ def train(args: Args, env=None, eval_env=None):
     deployed_policy_metric = 0.0  # Eq. (arl) with J = success rate, J(pi*) = 1
     last_eval_step, eval_success = 0, float("nan")
     n_forward = 0  # finished forward attempts
+    update_phase_start = None
     losses = {}
     start_time = time.time()
 
@@ -704,6 +710,8 @@ def train(args: Args, env=None, eval_env=None):
         for global_step in range(total_timesteps):
             if global_step % args.eval_frequency == 0:
                 log_eval(global_step)
+            if global_step == args.learning_starts:
+                update_phase_start = (global_step, time.time())
             agent, buffer = agents[mode], buffers[mode]
 
             # ---- act, then update only the acting agent (one gradient step per env step) ------
@@ -782,6 +790,8 @@ def train(args: Args, env=None, eval_env=None):
         env.close()
         eval_env.close()
     stats["run_name"] = run_name
+    if update_phase_start is not None:  # env steps per second once every step also updates
+        stats["update_phase_sps"] = (total_timesteps - update_phase_start[0]) / (time.time() - update_phase_start[1])
     stats["losses"] = {m: {key: float(v) for key, v in ls.items()} for m, ls in losses.items()}
     stats["deployed_policy_metric"] = deployed_policy_metric
     return stats
@@ -795,6 +805,11 @@ def main(argv=None):
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
     errors = check_args(args)
+    if args.track:
+        try:
+            import wandb  # noqa: F401
+        except ImportError:
+            errors.append("--track needs wandb: pip install wandb")
     if errors:
         for e in errors:
             print(f"error: {e}", file=sys.stderr)

@@ -1,0 +1,143 @@
+"""Training speed at the paper's sizes (512x3 MLPs, batch 512) on this machine.
+
+    python benchmarks/bench_speed.py [--env-id FetchPush] [--steps 600] [--bf16]
+
+Runs, one after the other in this process, ``--steps`` environment steps *after* learning starts
+(one gradient step per env step) for:
+
+* ``ibc``       ibc_sac_continuous.py with its defaults (curriculum + switching, 2 agents);
+* ``naive``     the same script with --no-curriculum --no-auxiliary;
+* ``textbook``  the naive loop with a textbook SAC agent: two separate Q MLPs (no fused
+                ensemble), plain (unfused) Adam, Adam on log alpha, same update schedule;
+* ``ibc-bf16``, ``naive-bf16`` with --bf16 (when ``--bf16`` is given);
+
+and prints the env steps/s of each update phase plus the ratios the project tracks
+(IBC / naive, naive / textbook, bf16 speed-ups).  The evaluation and the curriculum are left on
+their default schedules; use ``--curriculum-update-frequency`` to stress the curriculum.
+"""
+
+import argparse
+import math
+import os
+import sys
+import tempfile
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import envs_reset_free as E  # noqa: E402
+import ibc_sac_continuous as S  # noqa: E402
+
+
+class TextbookSACAgent:
+    """SAC as in textbooks / CleanRL: two independent Q networks, Adam everywhere (log alpha too)."""
+
+    def __init__(self, in_dim, act_dim, args, device):
+        self.args, self.device = args, device
+        self.actor = S.Actor(in_dim, act_dim, args.trunk_dim, args.actor_hidden_dim, args.actor_hidden_depth).to(device)
+
+        def q_net():
+            return nn.Sequential(nn.Linear(in_dim + act_dim, args.critic_hidden_dim), nn.ReLU(),
+                                 *[m for _ in range(args.critic_hidden_depth - 1)
+                                   for m in (nn.Linear(args.critic_hidden_dim, args.critic_hidden_dim), nn.ReLU())],
+                                 nn.Linear(args.critic_hidden_dim, 1)).to(device)
+
+        self.q1, self.q2, self.q1_t, self.q2_t = q_net(), q_net(), q_net(), q_net()
+        self.q1_t.load_state_dict(self.q1.state_dict())
+        self.q2_t.load_state_dict(self.q2.state_dict())
+        self.q_opt = torch.optim.Adam(list(self.q1.parameters()) + list(self.q2.parameters()), lr=args.learning_rate)
+        self.pi_opt = torch.optim.Adam(self.actor.parameters(), lr=args.learning_rate)
+        self.log_alpha = torch.tensor(math.log(args.init_temperature), requires_grad=True)
+        self.a_opt = torch.optim.Adam([self.log_alpha], lr=args.learning_rate)
+        self.target_entropy = -float(act_dim)
+        self.num_updates = 0
+        self.autocast = dict(device_type=device.type, dtype=torch.bfloat16, enabled=False)
+        self.critic = self  # for make_value_fn (unused: the textbook run has no curriculum)
+
+    @torch.no_grad()
+    def act(self, x, deterministic):
+        mu, log_std = self.actor(torch.as_tensor(x, dtype=torch.float32).unsqueeze(0))
+        a = torch.tanh(mu) if deterministic else S.Actor.squash(mu, log_std, torch.randn_like(mu))[0]
+        return a.clamp(-1, 1)[0].numpy()
+
+    def update(self, batch, global_step):
+        x, a, r, xn = (torch.as_tensor(batch[k], dtype=torch.float32) for k in ("x", "action", "reward", "x_next"))
+        alpha = self.log_alpha.exp().item()
+        with torch.no_grad():
+            an, logpn = self.actor.sample(xn)
+            xan = torch.cat([xn, an], -1)
+            y = r + self.args.gamma * (torch.min(self.q1_t(xan), self.q2_t(xan)).squeeze(-1) - alpha * logpn)
+        xa = torch.cat([x, a], -1)
+        q_loss = F.mse_loss(self.q1(xa).squeeze(-1), y) + F.mse_loss(self.q2(xa).squeeze(-1), y)
+        self.q_opt.zero_grad()
+        q_loss.backward()
+        self.q_opt.step()
+        if global_step % self.args.actor_update_frequency == 0 or self.num_updates == 0:
+            ap, logp = self.actor.sample(x)
+            xap = torch.cat([x, ap], -1)
+            pi_loss = (alpha * logp - torch.min(self.q1(xap), self.q2(xap)).squeeze(-1)).mean()
+            self.pi_opt.zero_grad()
+            pi_loss.backward()
+            self.pi_opt.step()
+            a_loss = (-self.log_alpha.exp() * (logp.detach() + self.target_entropy)).mean()
+            self.a_opt.zero_grad()
+            a_loss.backward()
+            self.a_opt.step()
+        if global_step % self.args.critic_target_update_frequency == 0:
+            with torch.no_grad():
+                for net, tgt in ((self.q1, self.q1_t), (self.q2, self.q2_t)):
+                    for p, tp in zip(net.parameters(), tgt.parameters()):
+                        tp.lerp_(p, self.args.critic_target_tau)
+        self.num_updates += 1
+        return {"qf_loss": q_loss.detach()}
+
+    def state_dict(self):
+        return {}
+
+
+def run(name, extra, a):
+    args = S.Args(env_id=a.env_id, total_timesteps=a.learning_starts + a.steps, learning_starts=a.learning_starts,
+                  random_steps=min(400, a.learning_starts), eval_frequency=10**9, num_eval_episodes=1,
+                  log_frequency=10**9, seed=a.seed, **extra)
+    original = S.SACAgent
+    if name == "textbook":
+        S.SACAgent = TextbookSACAgent
+    try:
+        stats = S.train(args)
+    finally:
+        S.SACAgent = original
+    return stats["update_phase_sps"]
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env-id", default="FetchPush", choices=E.ALL_ENV_IDS)
+    p.add_argument("--steps", type=int, default=600, help="env steps timed after learning starts")
+    p.add_argument("--learning-starts", type=int, default=800)
+    p.add_argument("--curriculum-update-frequency", type=int, default=20)
+    p.add_argument("--bf16", action="store_true", help="also time the bf16 autocast variants")
+    p.add_argument("--seed", type=int, default=1)
+    a = p.parse_args()
+    os.chdir(tempfile.mkdtemp(prefix="ibc_bench_speed_"))  # tensorboard logs go to a scratch dir
+    configs = [("ibc", dict(curriculum_update_frequency=a.curriculum_update_frequency)),
+               ("naive", dict(curriculum=False, auxiliary=False)),
+               ("textbook", dict(curriculum=False, auxiliary=False))]
+    if a.bf16:
+        configs += [("ibc-bf16", dict(curriculum_update_frequency=a.curriculum_update_frequency, bf16=True)),
+                    ("naive-bf16", dict(curriculum=False, auxiliary=False, bf16=True))]
+    sps = {}
+    for name, extra in configs:
+        sps[name] = run(name, extra, a)
+        print(f"{name:12s} {sps[name]:7.2f} env steps/s (update phase, {a.steps} steps, torch threads "
+              f"{torch.get_num_threads()})", flush=True)
+    print(f"\n{a.env_id}: IBC / naive = {sps['ibc'] / sps['naive']:.3f}   naive / textbook = "
+          f"{sps['naive'] / sps['textbook']:.3f}")
+    if a.bf16:
+        print(f"bf16 speed-up: IBC x{sps['ibc-bf16'] / sps['ibc']:.2f}, naive x{sps['naive-bf16'] / sps['naive']:.2f}")
+
+
+if __name__ == "__main__":
+    main()
