@@ -229,6 +229,21 @@ class Classifier(nn.Module):
                 h = F.relu(h)
         return h.squeeze(-1)
 
+    def forward_many_actions(self, x, actions):
+        """Logits for M actions per state, actions (M, B, A) -> (num_c, M, B); the state part of
+        the first layer runs once per state (the curriculum's value pass)."""
+        first = self.layers[0]
+        n_x = x.shape[-1]
+        h_state = torch.baddbmm(first.bias, x.unsqueeze(0).expand(self.num_c, *x.shape), first.weight[:, :n_x])
+        m, b, a = actions.shape
+        h_action = torch.bmm(actions.reshape(1, m * b, a).expand(self.num_c, m * b, a), first.weight[:, n_x:])
+        h = F.relu(h_action.view(self.num_c, m, b, -1) + h_state.unsqueeze(1)).view(self.num_c, m * b, -1)
+        for i, layer in enumerate(self.layers[1:]):
+            h = layer(h)
+            if i < len(self.layers) - 2:
+                h = F.relu(h)
+        return h.view(self.num_c, m, b)
+
 
 class Actor(nn.Module):
     """Tanh-squashed Gaussian policy pi(a | s, g), sigma = exp(raw) (clamped for safety)."""
@@ -517,7 +532,7 @@ class BidirectionalCurriculum:
         return self.task.noisy_goal(goals[self.rng.integers(len(goals))], mode, self.rng)
 
 
-def make_value_fn(agent: CLearningAgent, task, num_samples, gamma, chunk=16384):
+def make_value_fn(agent: CLearningAgent, task, num_samples, gamma, chunk=512):
     """The value proxy of C-learning for Eq. (hgg_cost).
 
     The classifier estimates C(s, a, g) = p+(g | s, a) / (p+(g | s, a) + p(g)): the probability
@@ -542,11 +557,10 @@ def make_value_fn(agent: CLearningAgent, task, num_samples, gamma, chunk=16384):
                 mu, log_std = agent.actor(xb)
             mu, log_std = mu.float(), log_std.float()
             eps = torch.randn((num_samples,) + mu.shape, device=agent.device)
-            act, _ = Actor.squash(mu, log_std, eps)
-            xr = xb.unsqueeze(0).expand(num_samples, *xb.shape).reshape(-1, xb.shape[-1])
+            act, _ = Actor.squash(mu, log_std, eps)  # (M, B, A)
             with torch.autocast(**agent.autocast):
-                logit = agent.critic(xr, act.reshape(-1, act.shape[-1])).float().min(dim=0).values
-            c = torch.sigmoid(logit).view(num_samples, -1).mean(0)
+                logit = agent.critic.forward_many_actions(xb, act).float().min(dim=0).values  # (M, B)
+            c = torch.sigmoid(logit).mean(0)
             out[a:a + chunk] = (-(1.0 - c) / (1.0 - gamma)).cpu().numpy()
         return out
 

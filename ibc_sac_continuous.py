@@ -233,6 +233,23 @@ class Critic(nn.Module):
                 h = F.relu(h)
         return h.squeeze(-1)
 
+    def forward_many_actions(self, x, actions):
+        """Q for M actions per state, actions (M, B, A) -> (num_q, M, B).  The trunk and the state
+        part of the first layer run once per state, not once per action (the curriculum's value
+        pass evaluates 10 actions for each of ~50k pool states)."""
+        first = self.heads[0]
+        t = self.trunk(x)  # (B, trunk)
+        n_t = t.shape[-1]
+        h_state = torch.baddbmm(first.bias, t.unsqueeze(0).expand(self.num_q, *t.shape), first.weight[:, :n_t])
+        m, b, a = actions.shape
+        h_action = torch.bmm(actions.reshape(1, m * b, a).expand(self.num_q, m * b, a), first.weight[:, n_t:])
+        h = F.relu(h_action.view(self.num_q, m, b, -1) + h_state.unsqueeze(1)).view(self.num_q, m * b, -1)
+        for i, layer in enumerate(self.heads[1:]):
+            h = layer(h)
+            if i < len(self.heads) - 2:
+                h = F.relu(h)
+        return h.view(self.num_q, m, b)
+
 
 class Actor(nn.Module):
     """Tanh-squashed Gaussian policy; log sigma mapped into [-10, 2] by a tanh."""
@@ -522,7 +539,7 @@ class BidirectionalCurriculum:
         return self.task.noisy_goal(goals[self.rng.integers(len(goals))], mode, self.rng)
 
 
-def make_value_fn(agent: SACAgent, task, num_samples, gamma, chunk=16384):
+def make_value_fn(agent: SACAgent, task, num_samples, gamma, chunk=512):
     """V^{pi_f}(s_0, phi_f(s_t)) ~ mean over sampled a ~ pi_f of min(Q1, Q2), clipped to
     [-1/(1-gamma), 0] -- for all valid (i, t) at once, in large chunks."""
 
@@ -539,10 +556,9 @@ def make_value_fn(agent: SACAgent, task, num_samples, gamma, chunk=16384):
             mu, log_std = mu.float(), log_std.float()
             eps = torch.randn((num_samples,) + mu.shape, device=agent.device)
             act, _ = Actor.squash(mu, log_std, eps)  # (M, B, A): the actor runs once per state
-            xr = xb.unsqueeze(0).expand(num_samples, *xb.shape).reshape(-1, xb.shape[-1])
             with torch.autocast(**agent.autocast):
-                q = agent.critic(xr, act.reshape(-1, act.shape[-1])).float().min(dim=0).values
-            out[a:a + chunk] = q.view(num_samples, -1).mean(0).clamp(-1.0 / (1.0 - gamma), 0.0).cpu().numpy()
+                q = agent.critic.forward_many_actions(xb, act).float().min(dim=0).values  # (M, B)
+            out[a:a + chunk] = q.mean(0).clamp(-1.0 / (1.0 - gamma), 0.0).cpu().numpy()
         return out
 
     return value_fn

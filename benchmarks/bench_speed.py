@@ -10,6 +10,8 @@ Runs, one after the other in this process, ``--steps`` environment steps *after*
 * ``textbook``  the naive loop with a textbook SAC agent: two separate Q MLPs (no fused
                 ensemble), plain (unfused) Adam, Adam on log alpha, same update schedule;
 * ``ibc-bf16``, ``naive-bf16`` with --bf16 (when ``--bf16`` is given);
+* with ``--c-learning``: ibc_c_learning.py and ibc_sac_continuous.py (both IBC without the
+  curriculum) at the same sizes, C-learning's defaults (2x256 MLPs, batch 256);
 
 and prints the env steps/s of each update phase plus the ratios the project tracks
 (IBC / naive, naive / textbook, bf16 speed-ups).  The evaluation and the curriculum are left on
@@ -29,6 +31,7 @@ import torch.nn.functional as F
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import envs_reset_free as E  # noqa: E402
+import ibc_c_learning as CL  # noqa: E402
 import ibc_sac_continuous as S  # noqa: E402
 
 
@@ -98,15 +101,15 @@ class TextbookSACAgent:
         return {}
 
 
-def run(name, extra, a):
-    args = S.Args(env_id=a.env_id, total_timesteps=a.learning_starts + a.steps, learning_starts=a.learning_starts,
+def run(name, extra, a, module=S):
+    args = module.Args(env_id=a.env_id, total_timesteps=a.learning_starts + a.steps, learning_starts=a.learning_starts,
                   random_steps=min(400, a.learning_starts), eval_frequency=10**9, num_eval_episodes=1,
                   log_frequency=10**9, seed=a.seed, **extra)
     original = S.SACAgent
     if name == "textbook":
         S.SACAgent = TextbookSACAgent
     try:
-        stats = S.train(args)
+        stats = module.train(args)
     finally:
         S.SACAgent = original
     return stats["update_phase_sps"]
@@ -120,6 +123,7 @@ def main():
     p.add_argument("--curriculum-update-frequency", type=int, default=20)
     p.add_argument("--bf16", action="store_true", help="also time the bf16 autocast variants")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--c-learning", action="store_true", help="only compare the C-learning and SAC scripts")
     a = p.parse_args()
     os.chdir(tempfile.mkdtemp(prefix="ibc_bench_speed_"))  # tensorboard logs go to a scratch dir
     configs = [("ibc", dict(curriculum_update_frequency=a.curriculum_update_frequency)),
@@ -128,6 +132,14 @@ def main():
     if a.bf16:
         configs += [("ibc-bf16", dict(curriculum_update_frequency=a.curriculum_update_frequency, bf16=True)),
                     ("naive-bf16", dict(curriculum=False, auxiliary=False, bf16=True))]
+    if a.c_learning:
+        same = dict(critic_hidden_dim=256, critic_hidden_depth=2, actor_hidden_dim=256, actor_hidden_depth=2,
+                    batch_size=256, curriculum=False)
+        sps_c = run("c-learning", same, a, module=CL)
+        sps_s = run("sac", same, a, module=S)
+        print(f"{a.env_id}, 2x256 MLPs, batch 256, no curriculum: C-learning {sps_c:.2f} env steps/s, "
+              f"SAC {sps_s:.2f} env steps/s, ratio C/SAC = {sps_c / sps_s:.3f}")
+        return
     sps = {}
     for name, extra in configs:
         sps[name] = run(name, extra, a)

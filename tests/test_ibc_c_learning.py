@@ -163,3 +163,9 @@ def test_value_proxy_range_and_monotonicity():
     with torch.no_grad():
         agent.critic.layers[-1].bias.fill_(-50.0)
     assert np.allclose(fn(states[:, 0], states, np.ones((10, 5), bool)), -100.0, atol=1e-4)
+
+
+def test_classifier_many_actions_matches_per_action_calls():
+    clf = C.Classifier(7, 3, 16, 2)
+    x, acts = torch.randn(5, 7), torch.rand(4, 5, 3) * 2 - 1
+    torch.testing.assert_close(clf.forward_many_actions(x, acts), torch.stack([clf(x, acts[m]) for m in range(4)], 1))

@@ -307,12 +307,12 @@ def test_value_fn_is_one_batched_pass_and_clipped():
     calls = []
     orig = agent.actor.forward
     agent.actor.forward = lambda x: (calls.append(x.shape[0]), orig(x))[1]
-    fn = I.make_value_fn(agent, task, num_samples=3, gamma=0.99)
+    fn = I.make_value_fn(agent, task, num_samples=3, gamma=0.99, chunk=256)
     states = np.random.default_rng(0).normal(size=(40, 9, task.observation_dim))
     mask = np.ones((40, 9), bool)
     mask[:, 7:] = False
     v = fn(states[:, 0], states, mask)
-    assert v.shape == (40 * 7,) and calls == [280]
+    assert v.shape == (40 * 7,) and calls == [256, 24]  # the actor runs once per state, in chunks of 256
     assert (v <= 0).all() and (v >= -100).all()
 
 
@@ -350,3 +350,9 @@ def test_fused_critic_matches_two_separate_heads():
                 z = torch.relu(z)
         torch.testing.assert_close(q[e], z.squeeze(-1))
     assert not torch.allclose(q[0], q[1]), "independent heads"
+
+
+def test_critic_many_actions_matches_per_action_calls():
+    critic = I.Critic(6, 2, 8, 16, 3)
+    x, acts = torch.randn(5, 6), torch.rand(4, 5, 2) * 2 - 1
+    torch.testing.assert_close(critic.forward_many_actions(x, acts), torch.stack([critic(x, acts[m]) for m in range(4)], 1))
