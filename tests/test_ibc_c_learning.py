@@ -23,11 +23,14 @@ CURRICULUM_TAGS = {"curriculum/cost", "curriculum/forward_distance", "curriculum
 @pytest.mark.parametrize("curriculum", [False, True])
 @pytest.mark.parametrize("env_id", E.ALL_ENV_IDS)
 def test_smoke_every_env(tmp_path, env_id, curriculum):
-    res = run_script(SCRIPT, SHORT + ["--env-id", env_id] + (["--curriculum"] if curriculum else []), cwd=tmp_path)
+    # 200-step door attempts: the forward buffer fills at step 200, its next attempt starts at 400
+    long_attempts = E.TASKS[env_id].attempt_length > 100
+    flags = (TINY if long_attempts else SHORT) + ["--env-id", env_id] + (["--curriculum"] if curriculum else [])
+    res = run_script(SCRIPT, flags, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
     scalars, images, _ = read_events(tmp_path)
     assert TAGS <= set(scalars), TAGS - set(scalars)
-    assert [s for s, _ in scalars["eval/success_rate"]] == [0, 200, 400]
+    assert [s for s, _ in scalars["eval/success_rate"]] == ([0, 200, 400, 600] if long_attempts else [0, 200, 400])
     assert all(v >= 0 for _, v in scalars["eval/normalized_distance"])
     if curriculum:
         assert CURRICULUM_TAGS <= set(scalars) and "curriculum/goals" in images
