@@ -332,6 +332,13 @@ def sample_initial_observations(env_id: str, num: int, seed: int = 0):
 # =============================================================================================
 # Rendering helper for the cores that own a bare mujoco model
 # =============================================================================================
+def _mj_physics_state(d) -> tuple:
+    """Copies of a mujoco MjData's full simulator state (positions, velocities, actuator and
+    mocap state, controls, time)."""
+    return (d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.mocap_pos.copy(), d.mocap_quat.copy(),
+            d.ctrl.copy(), np.array([d.time]))
+
+
 class _MjRender:
     def __init__(self, model, camera: str):
         self.model, self.camera, self.renderer = model, camera, None
@@ -493,9 +500,7 @@ class _FetchCore:
     sample_train_goal = sample_eval_goal
 
     def physics_state(self):
-        d = self.env.data
-        return (d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.mocap_pos.copy(), d.mocap_quat.copy(),
-                d.ctrl.copy(), np.array([d.time]))
+        return _mj_physics_state(self.env.data)
 
     def render(self, goal, mode):
         self.env.goal = np.asarray(goal[:3])
@@ -777,7 +782,6 @@ from metaworld.envs.sawyer_door_close_v3 import SawyerDoorCloseEnvV3  # noqa: E4
 
 _DOOR_GOAL_HANDLE = np.array([0.29072163, 0.74286009, 0.10003595])  # door closed (angle 0)
 _DOOR_INIT_HANDLE = np.array([0.01007495, 0.47104556, 0.10003595])  # door at -pi/3
-_DOOR_EE_AT_GOAL = _DOOR_GOAL_HANDLE.copy()
 
 
 class EarlSawyerDoorEnv(SawyerDoorCloseEnvV3):
@@ -855,9 +859,7 @@ class SawyerDoorCore:
     sample_train_goal = sample_eval_goal
 
     def physics_state(self):
-        d = self.env.data
-        return (d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.mocap_pos.copy(), d.mocap_quat.copy(),
-                d.ctrl.copy(), np.array([d.time]))
+        return _mj_physics_state(self.env.data)
 
     def render(self, goal, mode):
         return self.env.render()

@@ -24,7 +24,6 @@ import os
 import sys
 import tempfile
 
-import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F

@@ -2,6 +2,7 @@
 
 import glob
 import math
+import os
 
 import numpy as np
 import pytest
@@ -79,7 +80,7 @@ def test_capture_video_and_save_model(tmp_path):
     res = run_script(SCRIPT, flags, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
     videos = glob.glob(str(tmp_path / "videos" / "*" / "*.mp4"))
-    assert len(videos) == 2 and all(glob.os.path.getsize(v) > 1000 for v in videos)
+    assert len(videos) == 2 and all(os.path.getsize(v) > 1000 for v in videos)
     models = glob.glob(str(tmp_path / "runs" / "*" / "*.cleanrl_model"))
     assert len(models) == 1
     ckpt = torch.load(models[0], weights_only=False)
@@ -112,7 +113,6 @@ def test_help_documents_every_flag(tmp_path):
     for flag in ["--critic-hidden-dim", "--curriculum-c", "--lipschitz-l", "--no-curriculum", "--no-auxiliary",
                  "--always-auxiliary", "--oracle", "--curriculum-value-samples", "--bf16"]:
         assert flag in res.stdout
-    assert "Table 2" not in res.stdout or True
     assert res.stdout.count("(default") > 30 or res.stdout.count("default:") > 30
 
 
