@@ -123,6 +123,8 @@ def main():
     p.add_argument("--bf16", action="store_true", help="also time the bf16 autocast variants")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--c-learning", action="store_true", help="only compare the C-learning and SAC scripts")
+    p.add_argument("--only", nargs="+", default=None, help="time only these configs (e.g. naive textbook)")
+    p.add_argument("--repeats", type=int, default=1, help="interleaved repeats; the median is reported")
     a = p.parse_args()
     os.chdir(tempfile.mkdtemp(prefix="ibc_bench_speed_"))  # tensorboard logs go to a scratch dir
     configs = [("ibc", dict(curriculum_update_frequency=a.curriculum_update_frequency)),
@@ -139,14 +141,23 @@ def main():
         print(f"{a.env_id}, 2x256 MLPs, batch 256, no curriculum: C-learning {sps_c:.2f} env steps/s, "
               f"SAC {sps_s:.2f} env steps/s, ratio C/SAC = {sps_c / sps_s:.3f}")
         return
-    sps = {}
-    for name, extra in configs:
-        sps[name] = run(name, extra, a)
-        print(f"{name:12s} {sps[name]:7.2f} env steps/s (update phase, {a.steps} steps, torch threads "
-              f"{torch.get_num_threads()})", flush=True)
-    print(f"\n{a.env_id}: IBC / naive = {sps['ibc'] / sps['naive']:.3f}   naive / textbook = "
-          f"{sps['naive'] / sps['textbook']:.3f}")
-    if a.bf16:
+    if a.only:
+        configs = [c for c in configs if c[0] in a.only]
+    runs = {name: [] for name, _ in configs}
+    for r in range(a.repeats):  # interleaved, so slow drifts of the machine hit every config alike
+        for name, extra in configs:
+            runs[name].append(run(name, extra, a))
+            print(f"{name:12s} {runs[name][-1]:7.2f} env steps/s (update phase, {a.steps} steps, repeat {r + 1}, "
+                  f"torch threads {torch.get_num_threads()})", flush=True)
+    sps = {name: sorted(v)[len(v) // 2] for name, v in runs.items()}
+    print()
+    if "ibc" in sps and "naive" in sps:
+        print(f"{a.env_id}: IBC / naive = {sps['ibc'] / sps['naive']:.3f} (median of {a.repeats})")
+    if "naive" in sps and "textbook" in sps:
+        ratios = [n / t for n, t in zip(runs["naive"], runs["textbook"])]
+        print(f"{a.env_id}: naive / textbook = {sps['naive'] / sps['textbook']:.3f} (medians); per repeat "
+              + ", ".join(f"{x:.3f}" for x in ratios))
+    if {"ibc", "naive", "ibc-bf16", "naive-bf16"} <= set(sps):
         print(f"bf16 speed-up: IBC x{sps['ibc-bf16'] / sps['ibc']:.2f}, naive x{sps['naive-bf16'] / sps['naive']:.2f}")
 
 
