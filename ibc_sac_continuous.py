@@ -757,7 +757,8 @@ def train(args: Args, env=None, eval_env=None):
                 if mode == "forward":
                     n_forward += 1
                     recent_forward_success.append(succeeded)
-                    pool.add(np.asarray(attempt["states"]))
+                    if args.curriculum and not args.oracle:  # the pool is read only by curriculum updates
+                        pool.add(np.asarray(attempt["states"]))
 
                 if args.oracle or hard_reset:
                     # a true reset: the oracle before every attempt; reset-free runs only at the

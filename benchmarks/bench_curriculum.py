@@ -43,8 +43,7 @@ def main():
             states.append(env.step(rng.uniform(-1, 1, task.action_dim))[0]["observation"])
         attempts.append(np.array(states))
     pool = S.TrajectoryPool(a.pool, task)
-    pool.add = None  # fill directly: every slot a distinct (perturbed) trajectory
-    for i in range(a.pool):
+    for i in range(a.pool):  # filled directly: every slot a distinct (perturbed) trajectory
         pool.trajectories.append(attempts[i % a.distinct] + rng.normal(0, 1e-3, attempts[0].shape))
     init_obs, goals = E.sample_initial_observations(a.env_id, args.num_curriculum_goals)
     tg = goals if task.target_goals is None else np.asarray(task.target_goals)[
