@@ -67,6 +67,7 @@ class Task:
     hard_reset_horizon: int  # steps between true resets of the training env
     eval_horizon: int  # max steps of an evaluation episode
     total_timesteps: int  # the paper's training budget
+    cpu_total_timesteps: int  # the reduced budget of benchmarks/reproduce.py --scale cpu (2-core CPU, small nets)
     num_targets: int  # K of the authors' config: distinct (s0*, g*) pairs in T*
     # T*: rho_tar as a fixed list of forward goals (cycled to the curriculum size), or None to
     # draw them from the evaluation goal distribution (Fetch).
@@ -80,6 +81,12 @@ class Task:
     goal_clip_f: tuple  # (low, high) per goal dim for forward goals (+-inf = unclipped)
     goal_clip_a: tuple  # (low, high) per goal dim for auxiliary goals
     pool_min_displacement: float  # a forward attempt enters the trajectory pool if phi_f or phi_a moved more
+    # U(-x, x) jitter added to every target goal, drawn from the run's seed (PointUMaze's
+    # waypoints), so that seeds differ in T* as the paper's seed bands assume.
+    target_goal_jitter: float = 0.0
+    # the training env's own forward goals (naive RL's goals) are the target goals (PointUMaze's
+    # waypoints along the U) instead of the evaluation goal
+    train_on_target_goals: bool = False
     plot_dims_f: tuple = (0, 1)  # 2-D projection of forward goals for the curriculum figure
     plot_dims_a: tuple = (0, 1)  # ... of auxiliary goals
     description: str = ""
@@ -125,6 +132,17 @@ class Task:
         """Sparse reward in {-1, 0}: 0 iff the goal is reached under ``mode``'s threshold."""
         return self.is_success(achieved_goal, desired_goal, mode).astype(np.float64) - 1.0
 
+    def target_goal_set(self, seed: int) -> Optional[np.ndarray]:
+        """The run's rho_tar list: ``target_goals`` plus the seed's jitter (None if the task
+        draws its targets from the evaluation goal distribution)."""
+        if self.target_goals is None:
+            return None
+        goals = np.asarray(self.target_goals, dtype=np.float64)
+        if self.target_goal_jitter:
+            rng = np.random.default_rng([seed, 0x7A46])  # a stream of its own, fixed by the seed
+            goals = goals + rng.uniform(-self.target_goal_jitter, self.target_goal_jitter, size=goals.shape)
+        return goals
+
     def noisy_goal(self, goal, mode: str, rng: np.random.Generator) -> np.ndarray:
         """Curriculum goal noise N(0, sigma^2) then clipping (spec training_loop §4.4)."""
         std = np.asarray(self.goal_noise_f if check_mode(mode) == "forward" else self.goal_noise_a)
@@ -164,7 +182,7 @@ class ResetFreeGoalEnv(gym.Env):
     """Goal-conditioned env over a task "core" (the physics).
 
     The core owns the state and exposes ``reset(rng)``, ``step(action)``, ``observation()``,
-    ``sample_eval_goal(rng)``, ``sample_train_goal(rng)``, ``physics_state()`` and
+    ``sample_eval_goal(rng)``, ``physics_state()`` and
     ``render(goal, mode)``.  This class adds the goal, the mode (which goal map and threshold
     apply), rewards, and the episode semantics:
 
@@ -195,6 +213,8 @@ class ResetFreeGoalEnv(gym.Env):
         self.steps_since_reset = 0
         self._seed = seed
         self._has_reset = False
+        # the training goals of tasks that train on their target list (seeded like the run's T*)
+        self.train_goals = task.target_goal_set(0 if seed is None else seed) if task.train_on_target_goals else None
         if seed is not None:
             self.action_space.seed(seed)
 
@@ -244,8 +264,9 @@ class ResetFreeGoalEnv(gym.Env):
         """A forward goal from the task's own goal distribution (the one ``reset()`` commands):
         g_eval for the evaluation env; for the training env the training goals (g_eval, except
         PointUMaze, whose training goals are the 30 waypoints along the U)."""
-        sampler = self.core.sample_eval_goal if self.episodic else self.core.sample_train_goal
-        return np.asarray(sampler(self.np_random), dtype=np.float64)
+        if not self.episodic and self.train_goals is not None:
+            return self.train_goals[self.np_random.integers(len(self.train_goals))].copy()
+        return np.asarray(self.core.sample_eval_goal(self.np_random), dtype=np.float64)
 
     def set_goal(self, goal, mode: str = "forward") -> dict:
         """Command a new goal under ``mode``; the physics state is left untouched.
@@ -497,7 +518,6 @@ class _FetchCore:
         self.env._np_random = rng
         return self.env._sample_goal()
 
-    sample_train_goal = sample_eval_goal
 
     def physics_state(self):
         return _mj_physics_state(self.env.data)
@@ -531,10 +551,10 @@ _UMAZE = ["BBBBB", "BREEB", "BBBEB", "BEEEB", "BBBBB"]  # rows = y index, column
 _MAZE_SCALE = 4.0
 _MAZE_RADIUS = 0.4  # collision radius of the agent
 _MAZE_RESTITUTION = 0.8
-# rho_tar: 30 waypoints along the U, (0,0)->(8,0)->(8,8)->(0,8), fixed U(+-0.1) jitter drawn once
+# rho_tar: 30 waypoints along the U, (0,0)->(8,0)->(8,8)->(0,8); each run adds its own U(+-0.1)
+# jitter (Task.target_goal_jitter)
 _UMAZE_WAYPOINTS = np.concatenate(
-    [np.linspace((0, 0), (8, 0), 10), np.linspace((8, 0), (8, 8), 10), np.linspace((8, 8), (0, 8), 10)]
-) + np.random.default_rng(20230723).uniform(-0.1, 0.1, size=(30, 2))
+    [np.linspace((0, 0), (8, 0), 10), np.linspace((8, 0), (8, 8), 10), np.linspace((8, 8), (0, 8), 10)])
 
 
 def _maze_cells(kind: str):
@@ -614,17 +634,22 @@ def _maze_first_crossing(old, new):
 
 
 class PointUMazeCore:
-    """The point agent of mujoco-maze, re-written on the ``mujoco`` bindings (spec envs §3).
+    """The point agent of mujoco-maze, re-written on the ``mujoco`` bindings.
 
     Action (2): a[0] forward step, a[1] heading increment (rad).  The agent's scalar clamp is
-    [-1, 1] for both, as in the authors' code (spec envs §1.9: the rotation actuator's +-0.25 is
-    never enforced).  Observation (7): x, y, heading, 3 velocities, 0.001 * (steps since the last
-    reset)."""
+    [-1, 1] for both, as in the authors' code (the rotation actuator's +-0.25 range only sizes
+    the action box there and is never enforced).  Observation (6): x, y, heading and the 3
+    velocities.
+
+    The original maze env also appends 0.001 * (steps since the last env reset).  We drop it: in
+    reset-free training that clock runs to 200 (a true reset comes every 2e5 steps) while an
+    evaluation episode never gets past 0.1, so the deployed policy would be queried on inputs it
+    has not seen since the first hundred training steps.  The time since a reset the agent never
+    sees is not part of its state."""
 
     def __init__(self, render_mode=None):
         self.model = mujoco.MjModel.from_xml_string(_maze_xml())
         self.data = mujoco.MjData(self.model)
-        self.t = 0
         self._render = _MjRender(self.model, "top")
 
     def reset(self, rng):
@@ -632,41 +657,44 @@ class PointUMazeCore:
         self.data.qpos[:] = rng.uniform(-0.1, 0.1, size=3)
         self.data.qvel[:] = rng.normal(0.0, 0.1, size=3)
         mujoco.mj_forward(self.model, self.data)
-        self.t = 0
 
     def step(self, action):
-        qpos, qvel = self.data.qpos.copy(), self.data.qvel.copy()
-        heading = (qpos[2] + action[1] + np.pi) % (2 * np.pi) - np.pi
+        """The kinematic move, one MuJoCo step, then the manual wall collision.
+
+        The collision is checked on the whole move, from the position before the step to the one
+        after ``mj_step`` (which adds the drift of the velocities that contacts leave behind).  A
+        crossing bounces the point off the wall with restitution 0.8; if the bounced point still
+        crosses any wall line, the point stays where it was."""
+        d = self.data
+        qpos = d.qpos.copy()
         old = qpos[:2].copy()
-        new = old + action[0] * np.array([math.cos(heading), math.sin(heading)])
+        qpos[2] = (qpos[2] + action[1] + np.pi) % (2 * np.pi) - np.pi
+        qpos[:2] = old + action[0] * np.array([math.cos(qpos[2]), math.sin(qpos[2])])
+        d.qpos[:] = qpos
+        d.qvel[:] = np.clip(d.qvel, -10.0, 10.0)
+        mujoco.mj_forward(self.model, d)
+        mujoco.mj_step(self.model, d)
+        new = d.qpos[:2].copy()
         hit = _maze_first_crossing(old, new)
-        if hit is not None:  # bounce off the wall with restitution 0.8
+        if hit is not None:
             t, (ax, off, _, _) = hit
             cross = old + t * (new - old)
             reflected = new.copy()
             reflected[ax] = 2 * off - new[ax]
             bounced = cross + _MAZE_RESTITUTION * (reflected - cross)
-            new = old if (_maze_inside_wall(bounced) or _maze_first_crossing(cross + 1e-9 * (bounced - cross), bounced)) else bounced
-        qpos[:2], qpos[2] = new, heading
-        self.data.qpos[:] = qpos
-        self.data.qvel[:] = np.clip(qvel, -10.0, 10.0)
-        mujoco.mj_forward(self.model, self.data)
-        mujoco.mj_step(self.model, self.data)
-        self.t += 1
+            d.qpos[:2] = old if _maze_first_crossing(old, bounced) is not None else bounced
+            mujoco.mj_forward(self.model, d)
 
     def observation(self):
         d = self.data
-        return np.concatenate([d.qpos[:3], d.qvel[:3], [0.001 * self.t]])
+        return np.concatenate([d.qpos[:3], d.qvel[:3]])
 
     def sample_eval_goal(self, rng):
         return np.array([0.0, 2 * _MAZE_SCALE])  # g_eval = (0, 8)
 
-    def sample_train_goal(self, rng):
-        return _UMAZE_WAYPOINTS[rng.integers(len(_UMAZE_WAYPOINTS))].copy()
-
     def physics_state(self):
         d = self.data
-        return (d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy(), np.array([d.time, self.t]))
+        return (d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy(), np.array([d.time]))
 
     def render(self, goal, mode):
         self.model.site("goal").pos[:2] = goal[:2]
@@ -755,7 +783,6 @@ class TabletopCore:
     def sample_eval_goal(self, rng):
         return np.concatenate([[0.0, 0.0], _TABLETOP_MUG_GOALS[rng.integers(4)]])
 
-    sample_train_goal = sample_eval_goal
 
     def physics_state(self):
         return (self.hand.copy(), self.mug.copy(), np.array([self.attached]))
@@ -856,7 +883,6 @@ class SawyerDoorCore:
     def sample_eval_goal(self, rng):
         return _DOOR_GOAL_HANDLE.copy()
 
-    sample_train_goal = sample_eval_goal
 
     def physics_state(self):
         return _mj_physics_state(self.env.data)
@@ -888,8 +914,8 @@ _FETCH_INIT_CLIP = (((2,), 0.42, 1.0), ((3,), 1.19786948, 1.49786948), ((4,), 0.
 # Push and Pick&Place differ only in the block's z range (on the table / up to 1 m).
 _fetch_block_common = dict(
     observation_dim=25, action_dim=4, phi_f=(3, 4, 5), phi_a=(0, 1, 2), threshold_f=0.05, threshold_a=0.05,
-    attempt_length=50, hard_reset_horizon=100_000, eval_horizon=50, total_timesteps=2_000_000, num_targets=50,
-    target_goals=None, redraw_targets_each_update=False, init_target_noise=0.05,
+    attempt_length=50, hard_reset_horizon=100_000, eval_horizon=50, total_timesteps=2_000_000, cpu_total_timesteps=200_000,
+    num_targets=50, target_goals=None, redraw_targets_each_update=False, init_target_noise=0.05,
     goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3, goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
     pool_min_displacement=0.01,
 )
@@ -910,7 +936,7 @@ TASKS = {
     "FetchReach": Task(
         env_id="FetchReach", observation_dim=10, action_dim=4, phi_f=(0, 1, 2), phi_a=(0, 1, 2),
         threshold_f=0.05, threshold_a=0.05, attempt_length=50, hard_reset_horizon=100_000,
-        eval_horizon=50, total_timesteps=1_000_000, num_targets=50, target_goals=None,
+        eval_horizon=50, total_timesteps=1_000_000, cpu_total_timesteps=20_000, num_targets=50, target_goals=None,
         redraw_targets_each_update=False, init_target_noise=0.05, init_target_clip=(((2,), 0.42, 1.0),),
         goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3,
         goal_clip_f=_clip(3, {2: (0.42, 1.0)}), goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
@@ -918,10 +944,10 @@ TASKS = {
         description="move the gripper to a goal; phi_f = phi_a = gripper position",
     ),
     "PointUMaze": Task(
-        env_id="PointUMaze", observation_dim=7, action_dim=2, phi_f=(0, 1), phi_a=(0, 1),
+        env_id="PointUMaze", observation_dim=6, action_dim=2, phi_f=(0, 1), phi_a=(0, 1),
         threshold_f=0.6, threshold_a=0.6, attempt_length=100, hard_reset_horizon=200_000,
-        eval_horizon=100, total_timesteps=1_000_000, num_targets=50,
-        target_goals=tuple(map(tuple, _UMAZE_WAYPOINTS)),
+        eval_horizon=100, total_timesteps=1_000_000, cpu_total_timesteps=100_000, num_targets=50,
+        target_goals=tuple(map(tuple, _UMAZE_WAYPOINTS)), target_goal_jitter=0.1, train_on_target_goals=True,
         redraw_targets_each_update=False, init_target_noise=0.1, init_target_clip=(),
         goal_noise_f=(0.3, 0.3), goal_noise_a=(0.3, 0.3), goal_clip_f=_clip(2), goal_clip_a=_clip(2),
         pool_min_displacement=0.1,
@@ -930,7 +956,7 @@ TASKS = {
     "TabletopManipulation": Task(
         env_id="TabletopManipulation", observation_dim=6, action_dim=3, phi_f=(0, 1, 2, 3), phi_a=(0, 1),
         threshold_f=0.2, threshold_a=0.2, attempt_length=100, hard_reset_horizon=200_000,
-        eval_horizon=200, total_timesteps=2_000_000, num_targets=5,
+        eval_horizon=200, total_timesteps=2_000_000, cpu_total_timesteps=200_000, num_targets=5,
         # T* = [the initial state, the 4 eval goals] (spec envs §4.5: the initial state is a target)
         target_goals=tuple(map(tuple, np.concatenate(
             [[_TABLETOP_INIT], np.concatenate([np.zeros((4, 2)), _TABLETOP_MUG_GOALS], axis=1)]))),
@@ -947,7 +973,7 @@ TASKS = {
 _door_common = dict(
     action_dim=4, phi_f=(4, 5, 6), phi_a=(0, 1, 2), threshold_f=0.02, threshold_a=0.05,
     attempt_length=200, hard_reset_horizon=200_000, eval_horizon=300, total_timesteps=2_000_000,
-    num_targets=2, target_goals=(tuple(_DOOR_INIT_HANDLE), tuple(_DOOR_GOAL_HANDLE)),
+    cpu_total_timesteps=200_000, num_targets=2, target_goals=(tuple(_DOOR_INIT_HANDLE), tuple(_DOOR_GOAL_HANDLE)),
     redraw_targets_each_update=True, init_target_noise=0.05, init_target_clip=(((6,), 0.1, 0.11),),
     goal_noise_f=(0.005, 0.005, 0.0), goal_noise_a=(0.0, 0.0, 0.0),
     goal_clip_f=_clip(3, {2: (0.1, 0.11)}), goal_clip_a=_clip(3), pool_min_displacement=0.01,

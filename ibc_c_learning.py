@@ -33,6 +33,8 @@ from matching import matching_cost, min_cost_matching
 class Args:
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """the name of this experiment (part of the run name)"""
+    run_name: Optional[str] = None
+    """the run's directory under runs/ (default: env id, experiment, variant, seed, start time and process id)"""
     seed: int = 1
     """seed of the experiment (python, numpy, torch and the envs)"""
     torch_deterministic: bool = True
@@ -46,7 +48,7 @@ class Args:
     wandb_entity: Optional[str] = None
     """the entity (team) of the wandb project"""
     capture_video: bool = False
-    """if toggled, record the first evaluation episode of every evaluation to `videos/<run-name>/`"""
+    """if toggled, record the first (counted) episode of every evaluation to `videos/<run-name>/`"""
     save_model: bool = False
     """if toggled, save both agents to `runs/<run-name>/<exp-name>.cleanrl_model` (also on a crash)"""
 
@@ -132,6 +134,12 @@ class Args:
 def check_args(args: Args) -> list:
     """Every invalid flag value or contradictory variant, as one message each."""
     errors = []
+    for flag, name in (("--exp-name", args.exp_name), ("--run-name", args.run_name)):
+        if name is not None and (not name or "/" in name or os.sep in name or ".." in name):
+            errors.append(f"{flag} {name!r} must be a plain name: no path separators and no '..'")
+    if args.run_name and os.path.exists(os.path.join("runs", args.run_name)):
+        errors.append(f"runs/{args.run_name} already exists: choose another --run-name (a finished or "
+                      "foreign run is never mixed into)")
     positive = ["eval_frequency", "num_eval_episodes", "log_frequency", "critic_hidden_dim", "critic_hidden_depth",
                 "critic_target_update_frequency", "actor_hidden_dim", "actor_hidden_depth", "actor_update_frequency",
                 "batch_size", "buffer_size", "curriculum_pool_size", "num_curriculum_goals",
@@ -599,7 +607,7 @@ def next_mode(mode: str, succeeded: bool, use_auxiliary: bool, always_auxiliary:
 # =============================================================================================
 # Evaluation: deterministic forward policy; success rate and normalised distance
 # =============================================================================================
-def evaluate(agent: CLearningAgent, eval_env, num_episodes, video_env=None):
+def evaluate(agent: CLearningAgent, eval_env, num_episodes, record=False):
     """Success rate, return, and the normalised distance to the goal, averaged over episodes:
 
         normalized_distance = ||phi_f(s_final) - g|| / ||phi_f(s_0) - g||
@@ -609,16 +617,16 @@ def evaluate(agent: CLearningAgent, eval_env, num_episodes, video_env=None):
     starts at its goal (||phi_f(s_0) - g|| = 0) counts as 0.  1 = no progress, 0 = at the goal."""
     successes, returns, distances, frames = [], [], [], []
     for ep in range(num_episodes):
-        env = video_env if (video_env is not None and ep == 0) else eval_env
+        env, video = eval_env, record and ep == 0  # frames of the first counted episode
         obs, _ = env.reset()
         d0 = float(np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]))
         ret, success = 0.0, False
-        if env is video_env:
+        if video:
             frames.append(env.render())
         while True:
             obs, r, terminated, truncated, info = env.step(agent.act(agent_input(obs), deterministic=True))
             ret += r  # reported only; never used for learning
-            if env is video_env:
+            if video:
                 frames.append(env.render())
             if terminated or truncated:
                 success = bool(info["is_success"])
@@ -636,7 +644,8 @@ def evaluate(agent: CLearningAgent, eval_env, num_episodes, video_env=None):
 def train(args: Args, env=None, eval_env=None):
     task = envs_reset_free.get_task(args.env_id)
     total_timesteps = args.total_timesteps or task.total_timesteps
-    run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    run_name = args.run_name or default_run_name(args)
+    run_dir = os.path.join("runs", run_name)
     from torch.utils.tensorboard import SummaryWriter
 
     if args.track:
@@ -644,7 +653,7 @@ def train(args: Args, env=None, eval_env=None):
 
         wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
                    config=vars(args), name=run_name, save_code=True)
-    writer = SummaryWriter(f"runs/{run_name}")
+    writer = SummaryWriter(run_dir)
     writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
 
     random.seed(args.seed)
@@ -657,13 +666,12 @@ def train(args: Args, env=None, eval_env=None):
     # ---- envs: the oracle trains episodically on the evaluation task ---------------------------
     if env is None:
         env = (envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env)(args.env_id, seed=args.seed)
-    if eval_env is None:
-        eval_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 10_000)
-    video_env = None
     if args.capture_video:
         os.environ.setdefault("MUJOCO_GL", "egl")
-        video_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 20_000, render_mode="rgb_array")
         os.makedirs(f"videos/{run_name}", exist_ok=True)
+    if eval_env is None:  # rendering never changes the simulation, so a video changes no logged number
+        eval_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 10_000,
+                                                 render_mode="rgb_array" if args.capture_video else None)
     in_dim = task.observation_dim + task.goal_dim
     act_dim = task.action_dim
 
@@ -679,7 +687,8 @@ def train(args: Args, env=None, eval_env=None):
     if task.target_goals is None:
         target_goals = eval_goals  # K samples of the evaluation goal distribution, fixed for the run
     else:
-        target_goals = np.asarray(task.target_goals)[np.arange(k) % len(task.target_goals)]
+        target_goals = task.target_goal_set(args.seed)
+        target_goals = target_goals[np.arange(k) % len(target_goals)]
     max_dis = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], target_goals[None]).max())
     curriculum = BidirectionalCurriculum(task, args, init_obs, target_goals, max_dis, rng)
     pool = TrajectoryPool(args.curriculum_pool_size, task)
@@ -700,6 +709,10 @@ def train(args: Args, env=None, eval_env=None):
                 return goal
         return env.sample_task_goal() if mode == "forward" else goal
 
+    # The oracle trains episodically on the evaluation task itself, so its attempts are the
+    # evaluation episodes (eval horizon); reset-free attempts last the task's attempt length.
+    attempt_length = task.eval_horizon if args.oracle else task.attempt_length
+
     # ---- state of the loop ------------------------------------------------------------------
     stats = {"evaluations": [], "curriculum_updates": 0, "attempts": []}
     recent_modes = collections.deque(maxlen=1000)  # 1 = auxiliary attempt (Fig. fb-ratio)
@@ -710,6 +723,9 @@ def train(args: Args, env=None, eval_env=None):
     update_phase_start = None
     losses = {}
     start_time = time.time()
+    eval_csv = open(os.path.join(run_dir, "eval.csv"), "w")  # one row per evaluation, for plots
+    eval_csv.write("step,wall_seconds,success_rate,return,deployed_policy_metric,normalized_distance\n")
+    last_log = (0, start_time)  # (step, time) of the last progress line, for the recent SPS and ETA
 
     obs, _ = env.reset(seed=args.seed)  # s ~ rho_0, once (Algorithm 1, line 2)
     mode = "forward"
@@ -720,9 +736,16 @@ def train(args: Args, env=None, eval_env=None):
 
     def log_eval(step):
         nonlocal deployed_policy_metric, last_eval_step, eval_success
-        success, ret, distance, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes, video_env)
-        deployed_policy_metric += (1.0 - success) * (step - last_eval_step)
+        success, ret, distance, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes,
+                                                  args.capture_video)
+        # Eq. (arl): the policy deployed during (last_eval_step, step] is the one evaluated at
+        # last_eval_step, so that interval is charged 1 - (the previous evaluation's success).
+        if step > last_eval_step:
+            deployed_policy_metric += (1.0 - eval_success) * (step - last_eval_step)
         last_eval_step, eval_success = step, success
+        eval_csv.write(f"{step},{time.time() - start_time:.1f},{success:.6g},{ret:.6g},{deployed_policy_metric:.6g},"
+                       f"{distance:.6g}\n")
+        eval_csv.flush()
         writer.add_scalar("eval/success_rate", success, step)
         writer.add_scalar("eval/return", ret, step)
         writer.add_scalar("eval/deployed_policy_metric", deployed_policy_metric, step)
@@ -765,7 +788,7 @@ def train(args: Args, env=None, eval_env=None):
             # success thresholds enter only here (the switching rule) and in reporting
             succeeded = bool(info["is_success"])
             hard_reset = truncated and not args.oracle
-            if succeeded or len(attempt["action"]) >= task.attempt_length or truncated or terminated:
+            if succeeded or len(attempt["action"]) >= attempt_length or truncated or terminated:
                 buffer.add_attempt(*(np.asarray(attempt[k]) for k in ("obs", "ag", "action", "next_obs", "next_ag")))
                 recent_modes.append(mode == "auxiliary")
                 stats["attempts"].append((mode, succeeded, len(attempt["action"])))
@@ -806,7 +829,11 @@ def train(args: Args, env=None, eval_env=None):
                 for m, ls in losses.items():
                     for key, value in ls.items():
                         writer.add_scalar(f"losses/{m}_{key}", float(value), step)
-                print(f"step {step:>9d}/{total_timesteps} | SPS {sps:5d} | eval success {eval_success:.2f} | "
+                now = time.time()
+                recent_sps = (step - last_log[0]) / max(now - last_log[1], 1e-9)
+                last_log = (step, now)
+                eta = format_duration((total_timesteps - step) / max(recent_sps, 1e-9))
+                print(f"step {step:>9d}/{total_timesteps} | SPS {sps:5d} | ETA {eta} | eval success {eval_success:.2f} | "
                       f"forward attempt success {fwd_success:.2f} | auxiliary ratio {aux_ratio:.2f}", flush=True)
         log_eval(total_timesteps)
     except KeyboardInterrupt:
@@ -814,11 +841,11 @@ def train(args: Args, env=None, eval_env=None):
         raise
     finally:
         if args.save_model:
-            os.makedirs(f"runs/{run_name}", exist_ok=True)
-            path = f"runs/{run_name}/{args.exp_name}.cleanrl_model"
+            path = os.path.join(run_dir, f"{args.exp_name}.cleanrl_model")
             torch.save({m: a.state_dict() for m, a in agents.items()} | {"args": asdict(args)}, path)
             print(f"model saved to {path}", flush=True)
         writer.close()
+        eval_csv.close()
         env.close()
         eval_env.close()
     stats["run_name"] = run_name
@@ -827,6 +854,28 @@ def train(args: Args, env=None, eval_env=None):
     stats["losses"] = {m: {key: float(v) for key, v in ls.items()} for m, ls in losses.items()}
     stats["deployed_policy_metric"] = deployed_policy_metric
     return stats
+
+
+def variant_name(args: Args) -> str:
+    """A short name for the variant a run trains (part of the default run name)."""
+    if args.oracle:
+        return "oracle"
+    if not args.auxiliary:
+        return "naive" if not args.curriculum else "ibc-no-auxiliary"
+    if args.always_auxiliary:
+        return "fbrl" if not args.curriculum else "ibc-always-auxiliary"
+    return "ibc" if args.curriculum else "ibc-no-bidirectional"
+
+
+def default_run_name(args: Args) -> str:
+    """env id, experiment, variant, seed, start time and process id: unique even for two
+    starts in the same second."""
+    return f"{args.env_id}__{args.exp_name}__{variant_name(args)}__{args.seed}__{int(time.time())}_{os.getpid()}"
+
+
+def format_duration(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
 
 
 def main(argv=None):

@@ -46,7 +46,7 @@ def main():
     for i in range(a.pool):  # filled directly: every slot a distinct (perturbed) trajectory
         pool.trajectories.append(attempts[i % a.distinct] + rng.normal(0, 1e-3, attempts[0].shape))
     init_obs, goals = E.sample_initial_observations(a.env_id, args.num_curriculum_goals)
-    tg = goals if task.target_goals is None else np.asarray(task.target_goals)[
+    tg = goals if task.target_goals is None else task.target_goal_set(args.seed)[
         np.arange(args.num_curriculum_goals) % len(task.target_goals)]
     agent = S.SACAgent(task.observation_dim + 2 * task.goal_dim, task.action_dim, args, torch.device("cpu"))
     print(f"{a.env_id}: pool {a.pool} x {len(attempts[0])} states, K={args.num_curriculum_goals}, "

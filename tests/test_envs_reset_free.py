@@ -412,3 +412,70 @@ def test_curriculum_target_samples():
         if task.target_goals is not None:
             assert len(task.target_goals) == task.num_targets or env_id == "PointUMaze"
             assert np.array(task.target_goals).shape[1] == task.goal_dim
+
+
+def _maze_wall_clearance(p):
+    """Signed distance from p to the nearest wall block (negative inside one)."""
+    h = E._MAZE_SCALE / 2
+    d = np.abs(E._MAZE_WALLS - np.asarray(p)[None]) - h  # per-axis distance to each block's faces
+    outside = np.linalg.norm(np.maximum(d, 0.0), axis=1)
+    inside = np.minimum(d.max(axis=1), 0.0)
+    return float((outside + inside).min())
+
+
+def test_point_umaze_never_enters_a_wall():
+    """After every step, including MuJoCo's own drift, the point keeps at least the collision
+    radius to every wall block (boxes inflated by the radius, so corners are square too)."""
+    env = E.make_env("PointUMaze", seed=7)
+    env.reset()
+    rng = np.random.default_rng(7)
+    worst = np.inf
+    for t in range(40_000):
+        if t % 2 == 0:
+            a = rng.uniform(-1, 1, 2)  # random steps
+        else:
+            a = np.array([1.0, rng.uniform(-0.05, 0.05)])  # wall-seeking: full speed, heading held
+        o, *_ = env.step(a)
+        x, y = o["observation"][:2]
+        assert -2 < x < 10 and -2 < y < 10, (t, x, y)
+        assert not E._maze_inside_wall((x, y)), (t, x, y)
+        worst = min(worst, _maze_wall_clearance((x, y)))
+    assert worst >= E._MAZE_RADIUS - 1e-9, worst
+
+
+def test_point_umaze_observation_does_not_depend_on_time_since_reset():
+    """Training and evaluation must see the same observation distribution: after tens of
+    thousands of reset-free steps, every observation dimension that is not a position stays in
+    the range that evaluation episodes produce, and the observation holds no clock."""
+    env = E.make_env("PointUMaze", seed=3)
+    env.reset()
+    train = np.array([o["observation"] for o, *_ in random_rollout(env, 30_000, seed=3)])
+    ev = E.make_eval_env("PointUMaze", seed=4)
+    rows = []
+    for ep in range(300):
+        ev.reset()
+        for o, _, te, tr, _ in random_rollout(ev, 100, seed=ep):
+            rows.append(o["observation"])
+            if te or tr:
+                break
+    ev_obs = np.array(rows)
+    # heading and velocities: the ranges match (positions depend on how far one walks)
+    for d in range(2, E.TASKS["PointUMaze"].observation_dim):
+        lo, hi = ev_obs[:, d].min(), ev_obs[:, d].max()
+        span = hi - lo
+        assert train[:, d].min() >= lo - 0.5 * span - 1e-6 and train[:, d].max() <= hi + 0.5 * span + 1e-6, d
+
+
+def test_point_umaze_targets_differ_between_seeds_and_match_the_training_goals():
+    task = E.TASKS["PointUMaze"]
+    a, b = task.target_goal_set(1), task.target_goal_set(2)
+    base = np.asarray(task.target_goals)
+    assert a.shape == b.shape == base.shape == (30, 2)
+    assert not np.allclose(a, b)
+    np.testing.assert_array_equal(a, task.target_goal_set(1))  # fixed by the seed
+    assert np.abs(a - base).max() <= 0.1 and np.abs(a - base).max() > 0.05
+    # naive RL's training goals are the same seeded waypoints
+    env = E.make_env("PointUMaze", seed=1)
+    env.reset()
+    drawn = np.array([env.sample_task_goal() for _ in range(200)])
+    assert all(np.any(np.all(g == a, axis=1)) for g in drawn)
