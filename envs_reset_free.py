@@ -237,6 +237,10 @@ class ResetFreeGoalEnv(gym.Env):
             raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
         if not self._has_reset:
             raise RuntimeError("call reset() before step()")
+        if not np.isfinite(action).all():
+            # MuJoCo would silently reset the simulation on a NaN (a hidden reset, and on the door
+            # a "success"); the numpy envs would stay NaN for good.  Refuse it, state unchanged.
+            raise ValueError(f"action must be finite, got {action}")
         self.core.step(np.clip(action, -1.0, 1.0))
         self.steps_since_reset += 1
         obs = self._get_obs()
@@ -380,6 +384,14 @@ class _MjRender:
 # =============================================================================================
 # Fetch Push / Pick&Place "ergodic" (spec envs §2) and Fetch Reach
 # =============================================================================================
+try:  # gymnasium-robotics prints a notice about its Adroit envs at import; this project uses none
+    import farama_notifications
+
+    _notes = farama_notifications.notifications.get("gymnasium_robotics", {})
+    for _v in [v for v, text in _notes.items() if "AdroitHand" in text]:
+        del _notes[_v]
+except ImportError:
+    pass
 from gymnasium_robotics.envs.fetch.fetch_env import MujocoFetchEnv  # noqa: E402
 from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv  # noqa: E402
 

@@ -14,9 +14,11 @@ import collections
 import math
 import os
 import random
+import signal
 import sys
+import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Literal, Optional
 
 import numpy as np
@@ -131,9 +133,62 @@ class Args:
     """episodic C-learning: a true reset and an evaluation goal before every attempt"""
 
 
+def available_memory_bytes() -> int:
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return 2**62
+
+
+def check_memory(args: Args) -> list:
+    """Refuse sizes whose buffers would not fit in memory (they are filled lazily, so numpy would
+    only fail hours in) or whose curriculum cost tensor (pool x attempt length x K) would not."""
+    task = envs_reset_free.get_task(args.env_id)
+    agents = 1 if (args.oracle or not args.auxiliary) else 2
+    buffers = agents * args.buffer_size * REPLAY_BUFFER.bytes_per_transition(task)
+    curriculum = 0 if not args.curriculum else 4 * 8 * args.curriculum_pool_size * (task.attempt_length + 1) * (
+        args.num_curriculum_goals + task.observation_dim)
+    available = available_memory_bytes()
+    errors = []
+    if buffers > available:
+        errors.append(f"--buffer-size {args.buffer_size} needs {buffers / 2**30:.1f} GiB for {agents} replay buffer(s), "
+                      f"more than the {available / 2**30:.1f} GiB available")
+    if curriculum > available:
+        errors.append(f"--curriculum-pool-size {args.curriculum_pool_size} with --num-curriculum-goals "
+                      f"{args.num_curriculum_goals} needs {curriculum / 2**30:.1f} GiB per curriculum update, "
+                      f"more than the {available / 2**30:.1f} GiB available")
+    return errors
+
+
+def parse_step_counts(argv: list) -> list:
+    """Accept integer-valued scientific notation for integer flags: --total-timesteps 2e6."""
+    int_flags = {f"--{f.name.replace('_', '-')}" for f in fields(Args) if f.type in (int, Optional[int], "int")}
+    out, expect = [], False
+    for token in argv:
+        name, eq, value = token.partition("=")
+        if expect or (eq and name in int_flags):
+            text = token if expect else value
+            try:
+                number = float(text)
+                if "e" in text.lower() and number.is_integer():
+                    text = str(int(number))
+            except ValueError:
+                pass
+            token = text if expect else f"{name}={text}"
+        expect = (not eq) and token in int_flags
+        out.append(token)
+    return out
+
+
 def check_args(args: Args) -> list:
     """Every invalid flag value or contradictory variant, as one message each."""
     errors = []
+    for f in fields(args):
+        value = getattr(args, f.name)
+        if isinstance(value, float) and not math.isfinite(value):
+            errors.append(f"--{f.name.replace('_', '-')} must be finite, got {value}")
+    if not 0 <= args.seed < 2**32:
+        errors.append(f"--seed must be in [0, 2**32 - 1] (numpy's seed range), got {args.seed}")
     for flag, name in (("--exp-name", args.exp_name), ("--run-name", args.run_name)):
         if name is not None and (not name or "/" in name or os.sep in name or ".." in name):
             errors.append(f"{flag} {name!r} must be a plain name: no path separators and no '..'")
@@ -152,6 +207,11 @@ def check_args(args: Args) -> list:
             errors.append(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
     if args.total_timesteps is not None and args.total_timesteps <= 0:
         errors.append(f"--total-timesteps must be positive, got {args.total_timesteps}")
+    total = args.total_timesteps or envs_reset_free.get_task(args.env_id).total_timesteps
+    if total <= args.learning_starts:
+        errors.append(f"--total-timesteps {total} is not above --learning-starts {args.learning_starts}: "
+                      "no gradient step would ever run")
+    errors += check_memory(args)
     if args.batch_size > args.buffer_size:
         errors.append(f"--batch-size {args.batch_size} is larger than --buffer-size {args.buffer_size}")
     if args.batch_size < 2:
@@ -323,7 +383,10 @@ class CLearningAgent:
             mu, log_std = self.actor(torch.as_tensor(x, dtype=torch.float32, device=self.device).unsqueeze(0))
         mu, log_std = mu.float(), log_std.float()
         a = torch.tanh(mu) if deterministic else Actor.squash(mu, log_std, torch.randn_like(mu))[0]
-        return a.clamp(-1.0, 1.0)[0].cpu().numpy()
+        a = a.clamp(-1.0, 1.0)[0].cpu().numpy()
+        if not np.isfinite(a).all():
+            raise Diverged("actor output")
+        return a
 
     def critic_loss(self, batch):
         x, a, x_next = (torch.as_tensor(batch[k], dtype=torch.float32, device=self.device)
@@ -388,6 +451,10 @@ class CLearningReplayBuffer:
         self.action = np.zeros((capacity, act_dim), f)
         self.total = 0
 
+    @staticmethod
+    def bytes_per_transition(task) -> int:
+        return 4 * (2 * task.observation_dim + 2 * task.goal_dim + task.action_dim)
+
     def __len__(self):
         return min(self.total, self.capacity)
 
@@ -409,6 +476,19 @@ class CLearningReplayBuffer:
             "x_next": np.concatenate([self.next_obs[i], goal], axis=1),
             "n_next": n_next, "goal": goal, "index": i,
         }
+
+
+class Diverged(RuntimeError):
+    """A loss or a network output became non-finite: the run stops rather than act on it."""
+
+
+def check_finite(values: dict, what: str) -> None:
+    bad = [k for k, v in values.items() if not torch.isfinite(torch.as_tensor(v)).all()]
+    if bad:
+        raise Diverged(f"{what} {', '.join(bad)}")
+
+
+REPLAY_BUFFER = CLearningReplayBuffer
 
 
 def agent_input(obs: dict) -> np.ndarray:
@@ -513,6 +593,7 @@ class BidirectionalCurriculum:
         states[~mask] = states[:, :1].repeat(t_max, axis=1)[~mask]  # pad with s_0: finite, masked out
         values = np.zeros((n, t_max))
         values[mask] = value_fn(states[:, 0], states, mask)  # one batched pass over all pool states
+        check_finite({"values": values}, "curriculum")
         cost, t_star = curriculum_cost(task, states, mask, values, self.target_inits, self.target_goals,
                                        self.args.curriculum_c, self.value_scale)
         # Eq. (with_constraint): each trajectory supplies at most one state.  With fewer distinct
@@ -759,8 +840,25 @@ def train(args: Args, env=None, eval_env=None):
               f"D(A) {deployed_policy_metric:.0f}",
               flush=True)
 
+    # SIGINT, SIGTERM (timeout, docker stop, schedulers) and SIGUSR1 (a scheduler's warning) end
+    # the run after the current step: the model is saved and the logs are closed, then main exits
+    # with 128 + the signal number.  A second SIGINT stops at once.
+    stop = {"signal": None}
+
+    def request_stop(signum, frame):
+        if stop["signal"] == signal.SIGINT and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        stop["signal"] = signum
+
+    handled = [signal.SIGINT, signal.SIGTERM] + ([signal.SIGUSR1] if hasattr(signal, "SIGUSR1") else [])
+    previous_handlers = {}
+    if threading.current_thread() is threading.main_thread():
+        previous_handlers = {sig: signal.signal(sig, request_stop) for sig in handled}
+    global_step, diverged = 0, None
     try:
         for global_step in range(total_timesteps):
+            if stop["signal"] is not None:
+                break
             if global_step % args.eval_frequency == 0:
                 log_eval(global_step)
             if global_step == args.learning_starts:
@@ -774,7 +872,9 @@ def train(args: Args, env=None, eval_env=None):
             else:
                 action = agent.act(x, deterministic=False)
             if global_step >= args.learning_starts and len(buffer) > 0:
-                losses.setdefault(mode, {}).update(agent.update(buffer.sample(args.batch_size), global_step))
+                new_losses = agent.update(buffer.sample(args.batch_size), global_step)
+                check_finite(new_losses, f"{mode} agent's")
+                losses.setdefault(mode, {}).update(new_losses)
 
             next_obs, _reward, terminated, truncated, info = env.step(action)  # the reward is never used
             for key, value in (("obs", obs["observation"]), ("ag", obs["achieved_goal"]),
@@ -835,12 +935,16 @@ def train(args: Args, env=None, eval_env=None):
                 eta = format_duration((total_timesteps - step) / max(recent_sps, 1e-9))
                 print(f"step {step:>9d}/{total_timesteps} | SPS {sps:5d} | ETA {eta} | eval success {eval_success:.2f} | "
                       f"forward attempt success {fwd_success:.2f} | auxiliary ratio {aux_ratio:.2f}", flush=True)
-        log_eval(total_timesteps)
-    except KeyboardInterrupt:
-        print("interrupted: closing the logs" + (" and saving the model" if args.save_model else ""), flush=True)
-        raise
+        if stop["signal"] is None:
+            global_step = total_timesteps
+            log_eval(total_timesteps)
+    except Diverged as err:
+        # no evaluation is ever recorded from a non-finite policy, and no NaN model is saved
+        diverged = f"diverged at step {global_step} ({err} not finite)"
     finally:
-        if args.save_model:
+        for sig, handler in previous_handlers.items():
+            signal.signal(sig, handler)
+        if args.save_model and diverged is None:
             path = os.path.join(run_dir, f"{args.exp_name}.cleanrl_model")
             torch.save({m: a.state_dict() for m, a in agents.items()} | {"args": asdict(args)}, path)
             print(f"model saved to {path}", flush=True)
@@ -849,6 +953,12 @@ def train(args: Args, env=None, eval_env=None):
         env.close()
         eval_env.close()
     stats["run_name"] = run_name
+    if diverged is not None:
+        raise Diverged(f"{diverged}; no checkpoint to go back to (this version writes none), see {run_dir}")
+    if stop["signal"] is not None:
+        stats["stopped_by"] = int(stop["signal"])
+        print(f"stopped by {signal.Signals(stop['signal']).name} at step {global_step}: logs closed"
+              + (", model saved" if args.save_model else ""), flush=True)
     if update_phase_start is not None:  # env steps per second once every step also updates
         stats["update_phase_sps"] = (total_timesteps - update_phase_start[0]) / (time.time() - update_phase_start[1])
     stats["losses"] = {m: {key: float(v) for key, v in ls.items()} for m, ls in losses.items()}
@@ -879,7 +989,7 @@ def format_duration(seconds: float) -> str:
 
 
 def main(argv=None):
-    args = tyro.cli(Args, args=argv)
+    args = tyro.cli(Args, args=parse_step_counts(sys.argv[1:] if argv is None else list(argv)))
     try:
         envs_reset_free.get_task(args.env_id)
     except ValueError as err:
@@ -895,7 +1005,14 @@ def main(argv=None):
         for e in errors:
             print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
-    return train(args)
+    try:
+        stats = train(args)
+    except Diverged as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(3)
+    if "stopped_by" in stats:
+        sys.exit(128 + stats["stopped_by"])
+    return stats
 
 
 if __name__ == "__main__":

@@ -10,6 +10,22 @@ TINY = ["--critic-hidden-dim", "32", "--actor-hidden-dim", "32", "--batch-size",
         "--learning-starts", "100", "--random-steps", "50", "--log-frequency", "200"]
 
 
+CURRICULUM_SIZE_FLAGS = ("--curriculum-pool-size", "--num-curriculum-goals", "--curriculum-update-frequency")
+
+
+def without_curriculum_flags(flags):
+    """TINY minus its curriculum sizes (the oracle refuses curriculum flags)."""
+    out, skip = [], False
+    for f in flags:
+        if skip:
+            skip = False
+        elif f in CURRICULUM_SIZE_FLAGS:
+            skip = True
+        else:
+            out.append(f)
+    return out
+
+
 def run_script(script, args, cwd, timeout=300):
     env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=ROOT)
     return subprocess.run([sys.executable, os.path.join(ROOT, script)] + args, cwd=cwd, env=env,

@@ -10,7 +10,7 @@ import torch
 
 import envs_reset_free as E
 import ibc_sac_continuous as I
-from helpers import TINY, read_events, run_script
+from helpers import TINY, read_events, run_script, without_curriculum_flags
 
 SCRIPT = "ibc_sac_continuous.py"
 BASE_TAGS = {"eval/success_rate", "eval/return", "eval/deployed_policy_metric", "charts/SPS",
@@ -21,7 +21,8 @@ CURRICULUM_TAGS = {"curriculum/cost", "curriculum/forward_distance", "curriculum
 
 
 def check_run(tmp_path, extra, curriculum=True, auxiliary=True):
-    res = run_script(SCRIPT, TINY + extra, cwd=tmp_path)
+    base = without_curriculum_flags(TINY) if "--oracle" in extra else TINY
+    res = run_script(SCRIPT, base + extra, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
     scalars, images, _ = read_events(tmp_path)
     missing = BASE_TAGS - set(scalars)
