@@ -312,6 +312,27 @@ class ResetFreeGoalEnv(gym.Env):
         """Copies of every piece of the simulator state (for tests and debugging)."""
         return self.core.physics_state()
 
+    def get_state(self) -> dict:
+        """Everything that decides the env's future: the simulator state, goal, mode, the
+        steps since the last true reset and the random generators.  ``set_state`` of it
+        continues bit-identically (resumable training)."""
+        return {"core": self.core.get_state(), "goal": self.goal.copy(), "mode": self.mode,
+                "steps_since_reset": self.steps_since_reset, "has_reset": self._has_reset,
+                "np_random": self.np_random.bit_generator.state,
+                "action_space_random": self.action_space.np_random.bit_generator.state,
+                "train_goals": None if self.train_goals is None else self.train_goals.copy()}
+
+    def set_state(self, state: dict) -> None:
+        # generators are restored in place: the cores hold references to this one
+        self.np_random.bit_generator.state = state["np_random"]
+        self.action_space.np_random.bit_generator.state = state["action_space_random"]
+        self.goal = np.array(state["goal"], dtype=np.float64)
+        self.mode = check_mode(state["mode"])
+        self.steps_since_reset = int(state["steps_since_reset"])
+        self._has_reset = bool(state["has_reset"])
+        self.train_goals = None if state["train_goals"] is None else np.array(state["train_goals"], dtype=np.float64)
+        self.core.set_state(state["core"])
+
     def _get_obs(self) -> dict:
         o = np.asarray(self.core.observation(), dtype=np.float64)
         return {
@@ -362,6 +383,36 @@ def _mj_physics_state(d) -> tuple:
     mocap state, controls, time)."""
     return (d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.mocap_pos.copy(), d.mocap_quat.copy(),
             d.ctrl.copy(), np.array([d.time]))
+
+
+_MJ_ARRAYS = None  # names of MjData's array fields, found once
+
+
+def _mj_get_state(m, d) -> dict:
+    """MuJoCo's full integration state (time, qpos, qvel, act, controls, applied forces, mocap,
+    warm start) and every derived array (positions, velocities, inertias...).  The derived arrays
+    matter: after ``mj_step`` they describe the state *before* the last integration step, and the
+    envs read them (the Fetch observation, the mocap reset before each Fetch action), so a
+    recomputation by ``mj_forward`` would continue close to, but not bit-identical with, the
+    original."""
+    global _MJ_ARRAYS
+    if _MJ_ARRAYS is None:
+        # constraint and island arrays are rebuilt from scratch by every step (their unused tail is
+        # uninitialised arena memory), so they are not part of the state
+        _MJ_ARRAYS = [n for n in dir(d) if not n.startswith(("_", "efc_", "island_", "dof_island", "tendon_efcadr"))
+                      and isinstance(getattr(d, n, None), np.ndarray)]
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    state = np.empty(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, state, spec)
+    return {"integration": state, "arrays": {n: np.array(getattr(d, n)) for n in _MJ_ARRAYS}}
+
+
+def _mj_set_state(m, d, state: dict) -> None:
+    mujoco.mj_setState(m, d, np.asarray(state["integration"], dtype=np.float64), mujoco.mjtState.mjSTATE_INTEGRATION)
+    for name, value in state["arrays"].items():
+        target = getattr(d, name)
+        if target.shape == np.shape(value):  # the constraint arrays' sizes vary; each step rebuilds them
+            target[...] = value
 
 
 class _MjRender:
@@ -533,6 +584,12 @@ class _FetchCore:
 
     def physics_state(self):
         return _mj_physics_state(self.env.data)
+
+    def get_state(self):
+        return {"mj": _mj_get_state(self.env.model, self.env.data)}
+
+    def set_state(self, state):
+        _mj_set_state(self.env.model, self.env.data, state["mj"])
 
     def render(self, goal, mode):
         self.env.goal = np.asarray(goal[:3])
@@ -708,6 +765,12 @@ class PointUMazeCore:
         d = self.data
         return (d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy(), np.array([d.time]))
 
+    def get_state(self):
+        return {"mj": _mj_get_state(self.model, self.data)}
+
+    def set_state(self, state):
+        _mj_set_state(self.model, self.data, state["mj"])
+
     def render(self, goal, mode):
         self.model.site("goal").pos[:2] = goal[:2]
         return self._render(self.data)
@@ -798,6 +861,14 @@ class TabletopCore:
 
     def physics_state(self):
         return (self.hand.copy(), self.mug.copy(), np.array([self.attached]))
+
+    def get_state(self):
+        return {"hand": self.hand.copy(), "mug": self.mug.copy(), "attached": bool(self.attached)}
+
+    def set_state(self, state):
+        self.hand = np.array(state["hand"], dtype=np.float64)
+        self.mug = np.array(state["mug"], dtype=np.float64)
+        self.attached = bool(state["attached"])
 
     def render(self, goal, mode):
         if self._model is None:
@@ -898,6 +969,13 @@ class SawyerDoorCore:
 
     def physics_state(self):
         return _mj_physics_state(self.env.data)
+
+    def get_state(self):
+        return {"mj": _mj_get_state(self.env.model, self.env.data), "path_length": int(self.env.curr_path_length)}
+
+    def set_state(self, state):
+        _mj_set_state(self.env.model, self.env.data, state["mj"])
+        self.env.curr_path_length = int(state["path_length"])
 
     def render(self, goal, mode):
         return self.env.render()

@@ -11,6 +11,8 @@
 # The paper did not add the curriculum to this variant and the authors released no code for it;
 # --curriculum is our addition.  C-learning follows its official code (spec/c_learning.md).
 import collections
+import glob
+import json
 import math
 import os
 import random
@@ -53,6 +55,8 @@ class Args:
     """if toggled, record the first (counted) episode of every evaluation to `videos/<run-name>/`"""
     save_model: bool = False
     """if toggled, save both agents to `runs/<run-name>/<exp-name>.cleanrl_model` (also on a crash)"""
+    checkpoint_frequency: int = 50_000
+    """write a resumable checkpoint to runs/<run-name>/ every this many env steps, at the end and on SIGTERM/SIGINT/SIGUSR1 (0: never); rerunning with the same --run-name resumes"""
 
     # ---- environment and budget -------------------------------------------------------------
     env_id: str = "FetchPush"
@@ -193,12 +197,13 @@ def check_args(args: Args) -> list:
         if name is not None and (not name or "/" in name or os.sep in name or ".." in name):
             errors.append(f"{flag} {name!r} must be a plain name: no path separators and no '..'")
     if args.run_name and os.path.exists(os.path.join("runs", args.run_name)):
-        errors.append(f"runs/{args.run_name} already exists: choose another --run-name (a finished or "
-                      "foreign run is never mixed into)")
+        errors += check_resume(args)
     positive = ["eval_frequency", "num_eval_episodes", "log_frequency", "critic_hidden_dim", "critic_hidden_depth",
                 "critic_target_update_frequency", "actor_hidden_dim", "actor_hidden_depth", "actor_update_frequency",
                 "batch_size", "buffer_size", "curriculum_pool_size", "num_curriculum_goals",
                 "curriculum_update_frequency", "curriculum_value_samples"]
+    if args.checkpoint_frequency < 0:
+        errors.append(f"--checkpoint-frequency must be >= 0, got {args.checkpoint_frequency}")
     for name in positive:
         if getattr(args, name) <= 0:
             errors.append(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
@@ -431,6 +436,16 @@ class CLearningAgent:
         return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
                 "critic_target": self.critic_target.state_dict()}
 
+    def checkpoint_state(self) -> dict:
+        """Everything a resumed run needs: networks, optimizers, the update counter."""
+        return self.state_dict() | {"actor_optimizer": self.actor_optimizer.state_dict(),
+                                    "critic_optimizer": self.critic_optimizer.state_dict(), "num_updates": self.num_updates}
+
+    def load_checkpoint_state(self, state: dict) -> None:
+        for name in ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer"):
+            getattr(self, name).load_state_dict(state[name])
+        self.num_updates = int(state["num_updates"])
+
 
 # =============================================================================================
 # Replay for C-learning: next-state positives and replay-marginal random goals, no rewards
@@ -450,6 +465,18 @@ class CLearningReplayBuffer:
         self.ag, self.next_ag = np.zeros((capacity, goal_dim), f), np.zeros((capacity, goal_dim), f)
         self.action = np.zeros((capacity, act_dim), f)
         self.total = 0
+
+    FIELDS = ("obs", "next_obs", "ag", "next_ag", "action")
+
+    def state(self) -> dict:
+        """The filled part and the write position (for checkpoints)."""
+        n = len(self)
+        return {"total": self.total} | {k: getattr(self, k)[:n] for k in self.FIELDS}
+
+    def load_state(self, state: dict) -> None:
+        self.total = int(state["total"])
+        for k in self.FIELDS:
+            getattr(self, k)[: len(state[k])] = state[k]
 
     @staticmethod
     def bytes_per_transition(task) -> int:
@@ -727,6 +754,8 @@ def train(args: Args, env=None, eval_env=None):
     total_timesteps = args.total_timesteps or task.total_timesteps
     run_name = args.run_name or default_run_name(args)
     run_dir = os.path.join("runs", run_name)
+    resume_path = latest_checkpoint(run_dir)
+    resume_step = checkpoint_step(resume_path) if resume_path else 0
     from torch.utils.tensorboard import SummaryWriter
 
     if args.track:
@@ -734,8 +763,12 @@ def train(args: Args, env=None, eval_env=None):
 
         wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
                    config=vars(args), name=run_name, save_code=True)
-    writer = SummaryWriter(run_dir)
-    writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
+    # a resumed run drops whatever the killed one logged after its checkpoint (no duplicate points)
+    writer = SummaryWriter(run_dir, purge_step=resume_step if resume_path else None)
+    if not resume_path:
+        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
+        with open(os.path.join(run_dir, "run_config.json"), "w") as f:  # what a resume is checked against
+            json.dump(asdict(args), f, indent=1)
 
     random.seed(args.seed)
     np.random.seed(args.seed)
@@ -804,8 +837,7 @@ def train(args: Args, env=None, eval_env=None):
     update_phase_start = None
     losses = {}
     start_time = time.time()
-    eval_csv = open(os.path.join(run_dir, "eval.csv"), "w")  # one row per evaluation, for plots
-    eval_csv.write("step,wall_seconds,success_rate,return,deployed_policy_metric,normalized_distance\n")
+    eval_csv = open_eval_csv(os.path.join(run_dir, "eval.csv"), "step,wall_seconds,success_rate,return,deployed_policy_metric,normalized_distance", resume_step)  # one row per evaluation
     last_log = (0, start_time)  # (step, time) of the last progress line, for the recent SPS and ETA
 
     obs, _ = env.reset(seed=args.seed)  # s ~ rho_0, once (Algorithm 1, line 2)
@@ -814,6 +846,54 @@ def train(args: Args, env=None, eval_env=None):
         obs = env.set_goal(draw_goal(mode, obs), mode)
     attempt = collections.defaultdict(list)
     attempt["states"].append(obs["observation"])
+
+    if resume_path:  # continue exactly where the checkpoint left off
+        ckpt = load_checkpoint(resume_path)
+        for m, state in ckpt["torch"]["agents"].items():
+            agents[m].load_checkpoint_state(state)
+        losses = ckpt["torch"]["losses"]
+        torch.set_rng_state(ckpt["torch"]["torch_rng"])
+        if device.type == "cuda" and ckpt["torch"]["cuda_rng"]:
+            torch.cuda.set_rng_state_all(ckpt["torch"]["cuda_rng"])
+        plain = ckpt["plain"]
+        for m, state in plain["buffers"].items():
+            buffers[m].load_state(state)
+        pool.trajectories.extend(plain["pool"])
+        for key, value in plain["curriculum"].items():
+            setattr(curriculum, key, value)
+        env.set_state(plain["env"])
+        eval_env.set_state(plain["eval_env"])
+        rng.bit_generator.state = plain["rng"]
+        random.setstate(plain["python_random"])
+        np.random.set_state(plain["numpy_random"])
+        loop = plain["loop"]
+        mode, obs, n_forward = loop["mode"], loop["obs"], loop["n_forward"]
+        attempt = collections.defaultdict(list, {k: list(v) for k, v in loop["attempt"].items()})
+        recent_modes.extend(loop["recent_modes"])
+        recent_forward_success.extend(loop["recent_forward_success"])
+        deployed_policy_metric, last_eval_step, eval_success = (loop["deployed_policy_metric"], loop["last_eval_step"],
+                                                                loop["eval_success"])
+        stats = loop["stats"]
+        start_time = time.time() - loop["elapsed"]
+        last_log = (resume_step, time.time())
+        print(f"resuming {run_dir} from step {resume_step} ({os.path.basename(resume_path)})", flush=True)
+
+    def save_checkpoint(next_step):
+        """Everything the loop needs to continue at ``next_step`` as if nothing happened."""
+        ckpt = {"step": next_step, "args": asdict(args), "torch": {
+            "agents": {m: a.checkpoint_state() for m, a in agents.items()}, "losses": losses,
+            "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state_all() if device.type == "cuda" else []}}
+        ckpt["plain"] = to_plain({
+            "buffers": {m: b.state() for m, b in buffers.items()}, "pool": list(pool.trajectories),
+            "curriculum": {k: getattr(curriculum, k) for k in ("target_inits", "forward_goals", "auxiliary_goals")},
+            "env": env.get_state(), "eval_env": eval_env.get_state(), "rng": rng.bit_generator.state,
+            "python_random": random.getstate(), "numpy_random": np.random.get_state(),
+            "loop": {"mode": mode, "obs": obs, "n_forward": n_forward, "attempt": {k: np.asarray(v) for k, v in attempt.items()},
+                     "recent_modes": list(recent_modes), "recent_forward_success": list(recent_forward_success),
+                     "deployed_policy_metric": deployed_policy_metric, "last_eval_step": last_eval_step,
+                     "eval_success": eval_success, "stats": stats, "elapsed": time.time() - start_time}})
+        return write_checkpoint(run_dir, next_step, ckpt)
 
     def log_eval(step):
         nonlocal deployed_policy_metric, last_eval_step, eval_success
@@ -854,9 +934,9 @@ def train(args: Args, env=None, eval_env=None):
     previous_handlers = {}
     if threading.current_thread() is threading.main_thread():
         previous_handlers = {sig: signal.signal(sig, request_stop) for sig in handled}
-    global_step, diverged = 0, None
+    global_step, next_step, last_checkpoint, diverged = resume_step, resume_step, None, None
     try:
-        for global_step in range(total_timesteps):
+        for global_step in range(resume_step, total_timesteps):
             if stop["signal"] is not None:
                 break
             if global_step % args.eval_frequency == 0:
@@ -917,8 +997,10 @@ def train(args: Args, env=None, eval_env=None):
                 attempt = collections.defaultdict(list)
                 attempt["states"].append(obs["observation"])
 
-            # ---- logging ---------------------------------------------------------------------
-            step = global_step + 1
+            # ---- logging and checkpoints ------------------------------------------------------
+            step = next_step = global_step + 1
+            if args.checkpoint_frequency and step % args.checkpoint_frequency == 0:
+                last_checkpoint = save_checkpoint(step)
             if step % args.log_frequency == 0:
                 sps = int(step / (time.time() - start_time))
                 writer.add_scalar("charts/SPS", sps, step)
@@ -935,6 +1017,8 @@ def train(args: Args, env=None, eval_env=None):
                 eta = format_duration((total_timesteps - step) / max(recent_sps, 1e-9))
                 print(f"step {step:>9d}/{total_timesteps} | SPS {sps:5d} | ETA {eta} | eval success {eval_success:.2f} | "
                       f"forward attempt success {fwd_success:.2f} | auxiliary ratio {aux_ratio:.2f}", flush=True)
+        if args.checkpoint_frequency and (last_checkpoint is None or checkpoint_step(last_checkpoint) != next_step):
+            last_checkpoint = save_checkpoint(next_step)  # before the final evaluation: a longer run resumes here
         if stop["signal"] is None:
             global_step = total_timesteps
             log_eval(total_timesteps)
@@ -954,16 +1038,118 @@ def train(args: Args, env=None, eval_env=None):
         eval_env.close()
     stats["run_name"] = run_name
     if diverged is not None:
-        raise Diverged(f"{diverged}; no checkpoint to go back to (this version writes none), see {run_dir}")
+        good = latest_checkpoint(run_dir)
+        raise Diverged(f"{diverged}; " + (f"last good checkpoint: {good}" if good else f"no checkpoint to go back to in {run_dir}"))
     if stop["signal"] is not None:
         stats["stopped_by"] = int(stop["signal"])
-        print(f"stopped by {signal.Signals(stop['signal']).name} at step {global_step}: logs closed"
-              + (", model saved" if args.save_model else ""), flush=True)
+        print(f"stopped by {signal.Signals(stop['signal']).name} at step {next_step}: logs closed"
+              + (", model saved" if args.save_model else "")
+              + (f", checkpoint {last_checkpoint} (run the same command to resume)" if last_checkpoint else ""), flush=True)
     if update_phase_start is not None:  # env steps per second once every step also updates
         stats["update_phase_sps"] = (total_timesteps - update_phase_start[0]) / (time.time() - update_phase_start[1])
     stats["losses"] = {m: {key: float(v) for key, v in ls.items()} for m, ls in losses.items()}
     stats["deployed_policy_metric"] = deployed_policy_metric
     return stats
+
+
+# =============================================================================================
+# Checkpoints (bookkeeping: skip on a first read)
+# =============================================================================================
+# Flags that may differ when a run is resumed: they change where and what is logged, not what is
+# learned.  --total-timesteps may grow (the run is extended).
+RESUMABLE_CHANGES = {"total_timesteps", "run_name", "track", "wandb_project_name", "wandb_entity", "capture_video",
+                     "save_model", "checkpoint_frequency", "log_frequency", "cuda"}
+
+
+def checkpoint_step(path: str) -> int:
+    return int(os.path.basename(path)[len("checkpoint_"):-len(".pt")])
+
+
+def list_checkpoints(run_dir: str) -> list:
+    """The run's checkpoints, oldest first."""
+    return sorted(glob.glob(os.path.join(run_dir, "checkpoint_*.pt")), key=checkpoint_step)
+
+
+def latest_checkpoint(run_dir: str) -> Optional[str]:
+    found = list_checkpoints(run_dir)
+    return found[-1] if found else None
+
+
+def write_checkpoint(run_dir: str, step: int, ckpt: dict, keep: int = 2) -> str:
+    """Atomic: written under a temporary name, then renamed, so a kill during the write leaves
+    the previous checkpoint usable.  Keeps the last ``keep``."""
+    path = os.path.join(run_dir, f"checkpoint_{step:012d}.pt")
+    torch.save(ckpt, path + ".tmp")
+    os.replace(path + ".tmp", path)
+    for old in list_checkpoints(run_dir)[:-keep]:
+        os.remove(old)
+    return path
+
+
+def load_checkpoint(path: str) -> dict:
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain python only
+    ckpt["plain"] = from_plain(ckpt["plain"])
+    return ckpt
+
+
+def to_plain(x):
+    """numpy -> torch tensors and python scalars, so that a checkpoint loads with weights_only=True."""
+    if isinstance(x, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(x.astype(np.int64) if x.dtype == np.uint32 else x))
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, dict):
+        return {k: to_plain(v) for k, v in x.items()}
+    if isinstance(x, (list, collections.deque)):
+        return [to_plain(v) for v in x]
+    if isinstance(x, tuple):
+        return tuple(to_plain(v) for v in x)
+    return x
+
+
+def from_plain(x):
+    if isinstance(x, torch.Tensor):
+        return x.numpy()
+    if isinstance(x, dict):
+        return {k: from_plain(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [from_plain(v) for v in x]
+    if isinstance(x, tuple):
+        return tuple(from_plain(v) for v in x)
+    return x
+
+
+def open_eval_csv(path: str, header: str, resume_step: int):
+    """The run's eval.csv, for appending.  A resumed run keeps the rows before its checkpoint and
+    drops those the killed run wrote after it, so no row is duplicated or missing."""
+    rows = []
+    if resume_step and os.path.exists(path):
+        with open(path) as f:
+            rows = [line for line in f.read().splitlines()[1:] if line and int(line.split(",")[0]) < resume_step]
+    f = open(path, "w")
+    f.write("\n".join([header] + rows) + "\n")
+    f.flush()
+    return f
+
+
+def check_resume(args: Args) -> list:
+    """An existing run directory is resumed only from its own checkpoint and with the same flags."""
+    run_dir = os.path.join("runs", args.run_name)
+    latest = latest_checkpoint(run_dir)
+    config = os.path.join(run_dir, "run_config.json")
+    if latest is None or not os.path.exists(config):
+        return [f"runs/{args.run_name} already exists and holds no checkpoint: choose another --run-name "
+                "(a finished or foreign run is never mixed into)"]
+    with open(config) as f:
+        saved = json.load(f)
+    new = json.loads(json.dumps(asdict(args)))
+    errors = [f"--{k.replace('_', '-')} {new.get(k)} contradicts {saved.get(k)} of the checkpointed run runs/{args.run_name}: "
+              "resume with the same flags, or choose another --run-name"
+              for k in sorted(set(saved) | set(new)) if k not in RESUMABLE_CHANGES and saved.get(k) != new.get(k)]
+    total = args.total_timesteps or envs_reset_free.get_task(args.env_id).total_timesteps
+    if total < checkpoint_step(latest):
+        errors.append(f"--total-timesteps {total} is below the checkpoint's step {checkpoint_step(latest)}: a run is never shortened")
+    return errors
 
 
 def variant_name(args: Args) -> str:

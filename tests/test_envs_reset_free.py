@@ -479,3 +479,26 @@ def test_point_umaze_targets_differ_between_seeds_and_match_the_training_goals()
     env.reset()
     drawn = np.array([env.sample_task_goal() for _ in range(200)])
     assert all(np.any(np.all(g == a, axis=1)) for g in drawn)
+
+
+@pytest.mark.parametrize("env_id", ALL)
+def test_get_state_set_state_continues_bit_identically(env_id):
+    """A fresh env restored from ``get_state`` steps exactly as the original (resumable runs)."""
+    a = E.make_env(env_id, seed=5)
+    a.reset()
+    random_rollout(a, 30, seed=1)
+    a.set_goal(a.task.phi_a_of(a.core.observation()), "auxiliary")
+    state = a.get_state()
+    b = E.make_env(env_id, seed=99)
+    b.reset()
+    random_rollout(b, 7, seed=2)
+    b.set_state(state)
+    np.testing.assert_array_equal(a._get_obs()["observation"], b._get_obs()["observation"])
+    for (oa, ra, *_), (ob, rb, *_) in zip(random_rollout(a, 40, seed=3), random_rollout(b, 40, seed=3)):
+        for k in oa:
+            np.testing.assert_array_equal(oa[k], ob[k])
+        assert ra == rb
+    assert b.mode == "auxiliary" and b.steps_since_reset == a.steps_since_reset
+    for x, y in ((a.reset()[0], b.reset()[0]), (a.sample_task_goal(), b.sample_task_goal())):
+        x, y = (x["observation"], y["observation"]) if isinstance(x, dict) else (x, y)
+        np.testing.assert_array_equal(x, y)  # the generators continue too

@@ -1,0 +1,151 @@
+"""Exact resume: N steps straight equal N/2 steps, a stop, a resume and N/2 more, bit for bit --
+losses, evaluations, replay buffers, networks, optimizers, env state and every RNG."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+import ibc_c_learning
+import ibc_sac_continuous
+from helpers import ROOT, TINY, read_events
+
+TINY_KW = dict(critic_hidden_dim=32, actor_hidden_dim=32, batch_size=32, curriculum_pool_size=20,
+               num_curriculum_goals=5, curriculum_update_frequency=2, eval_frequency=200, num_eval_episodes=2,
+               learning_starts=100, random_steps=50, log_frequency=100, torch_deterministic=True)
+TOTAL = 600
+TIMING_TAGS = {"charts/SPS", "curriculum/update_seconds"}
+
+
+def train(module, name, total, **kw):
+    args = module.Args(run_name=name, total_timesteps=total, **({"checkpoint_frequency": 10**6} | TINY_KW | kw))
+    return module.train(args)
+
+
+def flatten(x, prefix=""):
+    """(path, leaf) pairs of a nested checkpoint."""
+    if isinstance(x, dict):
+        for k, v in x.items():
+            yield from flatten(v, f"{prefix}/{k}")
+    elif isinstance(x, (list, tuple)):
+        for i, v in enumerate(x):
+            yield from flatten(v, f"{prefix}/{i}")
+    else:
+        yield prefix, x
+
+
+def assert_same_checkpoint(a, b):
+    fa, fb = dict(flatten(a)), dict(flatten(b))
+    assert fa.keys() == fb.keys()
+    for k in fa:
+        if k.endswith("/elapsed") or "/args/" in k:
+            continue
+        x, y = fa[k], fb[k]
+        if isinstance(x, (torch.Tensor, np.ndarray)):
+            assert torch.equal(torch.as_tensor(x), torch.as_tensor(y)), k
+        elif isinstance(x, float) and np.isnan(x):
+            assert np.isnan(y), k
+        else:
+            assert x == y, k
+
+
+def eval_rows(run_dir):
+    with open(os.path.join(run_dir, "eval.csv")) as f:
+        return [{k: v for k, v in r.items() if k != "wall_seconds"} for r in csv.DictReader(f)]
+
+
+def scalars(run_dir):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(run_dir, size_guidance={"scalars": 0})
+    ea.Reload()
+    return {t: [(e.step, e.value) for e in ea.Scalars(t)] for t in ea.Tags()["scalars"] if t not in TIMING_TAGS}
+
+
+def stop_inside(stats, mode):
+    """A step in the middle of the first ``mode`` attempt after the learning starts."""
+    start = 0
+    for m, _, n in stats["attempts"]:
+        if m == mode and n >= 3 and start > TINY_KW["learning_starts"] and start + n < TOTAL - 50:
+            return start + n // 2
+        start += n
+    pytest.skip(f"no {mode} attempt to stop inside")
+
+
+CASES = [(ibc_sac_continuous, "FetchReach", "auxiliary"), (ibc_sac_continuous, "TabletopManipulation", "forward"),
+         (ibc_c_learning, "PointUMaze", "auxiliary"), (ibc_c_learning, "TabletopManipulation", "forward")]
+
+
+@pytest.mark.parametrize("module, env_id, mode", CASES, ids=[f"{m.__name__}-{e}-{k}" for m, e, k in CASES])
+def test_resume_is_bit_identical(tmp_path, monkeypatch, module, env_id, mode):
+    monkeypatch.chdir(tmp_path)
+    kw = dict(env_id=env_id) | ({"curriculum": True} if module is ibc_c_learning else {})
+    straight = train(module, "straight", TOTAL, **kw)
+    stop = stop_inside(straight, mode)
+    train(module, "split", stop, **kw)
+    ckpts = sorted(os.listdir("runs/split"))
+    assert f"checkpoint_{stop:012d}.pt" in ckpts
+    resumed = train(module, "split", TOTAL, **kw)
+    a = module.load_checkpoint(f"runs/straight/checkpoint_{TOTAL:012d}.pt")
+    b = module.load_checkpoint(f"runs/split/checkpoint_{TOTAL:012d}.pt")
+    assert_same_checkpoint(a, b)
+    assert eval_rows("runs/straight") == eval_rows("runs/split")
+    assert scalars("runs/straight") == scalars("runs/split")
+    assert straight["losses"] == resumed["losses"]
+    assert len(os.listdir("runs/split")) - len([f for f in os.listdir("runs/split") if not f.startswith("checkpoint")]) == 2
+
+
+def test_contradicting_flags_are_refused_and_a_run_may_be_extended(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    train(ibc_sac_continuous, "r", 300, env_id="PointUMaze")
+    base = ibc_sac_continuous.Args(run_name="r", env_id="PointUMaze", total_timesteps=400, **TINY_KW)
+    assert ibc_sac_continuous.check_args(base) == []  # a longer budget extends the run
+    other = ibc_sac_continuous.Args(run_name="r", env_id="TabletopManipulation", total_timesteps=400, **TINY_KW)
+    (err,) = [e for e in ibc_sac_continuous.check_args(other) if "contradicts" in e]
+    assert "--env-id TabletopManipulation contradicts PointUMaze" in err
+    shorter = ibc_sac_continuous.Args(run_name="r", env_id="PointUMaze", total_timesteps=200, **TINY_KW)
+    assert any("never shortened" in e for e in ibc_sac_continuous.check_args(shorter))
+
+
+def test_checkpoints_load_with_weights_only_and_a_torn_write_leaves_the_last_one(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    train(ibc_sac_continuous, "w", 300, env_id="PointUMaze", checkpoint_frequency=100)
+    names = sorted(f for f in os.listdir("runs/w") if f.startswith("checkpoint"))
+    assert names == ["checkpoint_000000000200.pt", "checkpoint_000000000300.pt"]  # the last two
+    torch.load("runs/w/" + names[-1], weights_only=True)
+    with open("runs/w/checkpoint_000000000400.pt.tmp", "wb") as f:  # a write killed half-way
+        f.write(b"\x00" * 100)
+    assert ibc_sac_continuous.latest_checkpoint("runs/w").endswith(names[-1])
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGUSR1])
+def test_a_scheduler_signal_checkpoints_and_the_same_command_resumes(tmp_path, sig):
+    flags = TINY + ["--env-id", "PointUMaze", "--total-timesteps", "100000", "--run-name", "job",
+                    "--log-frequency", "100"]
+    env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=ROOT, PYTHONUNBUFFERED="1")
+    cmd = [sys.executable, os.path.join(ROOT, "ibc_sac_continuous.py")] + flags
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    for line in proc.stdout:
+        if line.startswith("step") and int(line.split()[1].split("/")[0]) >= 300 or time.time() > deadline:
+            break
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + sig, err[-2000:]
+    assert "run the same command to resume" in out
+    (ckpt,) = [f for f in os.listdir(tmp_path / "runs" / "job") if f.startswith("checkpoint")]
+    step = int(ckpt[len("checkpoint_"):-3])
+    res = subprocess.run(cmd[:-0 or None] + ["--total-timesteps", str(step + 200)], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    resume_lines = [line for line in res.stdout.splitlines() if line.startswith("resuming")]
+    assert resume_lines == [f"resuming runs/job from step {step} ({ckpt})"]
+    sc, _, _ = read_events(tmp_path)
+    steps = [s for s, _ in sc["charts/forward_attempt_success"]]
+    assert steps == sorted(set(steps)), "no duplicate points after the resume"
