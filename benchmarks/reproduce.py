@@ -6,7 +6,7 @@
 
 Every run has a fixed name, ``<env>__<variant>__<scale>__s<seed>`` (plus a short hash of any
 ``--extra-flags``), so running the same command again skips the runs that finished (their
-``eval.csv`` reaches the budget) and starts the others again.  Each run writes its output to
+``eval.csv`` reaches the budget) and resumes the others from their last checkpoint.  Each run writes its output to
 ``<runs-dir>/_logs/<run-name>.log``; a failed run is reported with the tail of its log and the
 others keep going.
 
@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import glob
 import hashlib
 import os
 import shlex
@@ -159,18 +160,19 @@ def is_finished(run: Run, runs_dir: str) -> bool:
 
 
 def run_one(run: Run, runs_dir: str, env_vars: dict | None = None) -> int:
-    """Run one training run to its end (from scratch if an earlier try was cut short); its
-    output goes to its own log file.  Returns the exit code."""
+    """Run one training run to its end; its output goes to its own log file (appended, so a
+    resumed run keeps the earlier part).  A run cut short resumes from its last checkpoint: the
+    scripts do that when the same command is run again.  Returns the exit code."""
     workdir = os.path.dirname(os.path.abspath(runs_dir))
     if os.path.basename(os.path.abspath(runs_dir)) != "runs":
         raise ValueError(f"--runs-dir must be a folder named 'runs' (the scripts write there), got {runs_dir!r}")
     if is_finished(run, runs_dir):
         return 0
     run_dir = os.path.join(runs_dir, run.name)
-    if os.path.exists(run_dir):  # an unfinished earlier try: the scripts do not resume yet, so start again
-        shutil.rmtree(run_dir)
+    if os.path.exists(run_dir) and not glob.glob(os.path.join(run_dir, "checkpoint_*.pt")):
+        shutil.rmtree(run_dir)  # cut short before its first checkpoint: nothing to resume, start again
     os.makedirs(os.path.join(runs_dir, "_logs"), exist_ok=True)
-    with open(os.path.join(runs_dir, "_logs", f"{run.name}.log"), "w") as log:
+    with open(os.path.join(runs_dir, "_logs", f"{run.name}.log"), "a") as log:
         env = dict(os.environ, PYTHONUNBUFFERED="1", **(env_vars or {}))
         return subprocess.run(list(run.command), cwd=workdir, env=env, stdout=log, stderr=subprocess.STDOUT).returncode
 
@@ -242,7 +244,7 @@ class _SlurmTask:
     def checkpoint(self):  # submitit calls this on preemption / time-out: requeue the same run
         import submitit
 
-        return submitit.helpers.DelayedSubmission(_SlurmTask(self.run, self.runs_dir))
+        return submitit.helpers.DelayedSubmission(_SlurmTask(self.run, self.runs_dir))  # resumes from its checkpoint
 
 
 def run_slurm(runs: list[Run], args: Args) -> list[Run]:
