@@ -26,8 +26,8 @@ max(len(phi_f), len(phi_a)); the shorter map is padded with zeros (only Tabletop
 where phi_f = (hand, mug) is 4-D and phi_a = hand is 2-D, so an auxiliary goal is
 (hand_x, hand_y, 0, 0)).  Distances are Euclidean over the whole goal vector.
 
-Numbers come from the authors' released code and EARL, as documented in the project's
-``spec/envs.md`` and ``spec/training_loop.md`` (section numbers cited as "spec §x").
+Numbers come from the authors' released code and from EARL (Sharma et al., 2021); where our
+port departs from them the README's "Where we depart" says why.
 """
 
 from __future__ import annotations
@@ -144,7 +144,7 @@ class Task:
         return goals
 
     def noisy_goal(self, goal, mode: str, rng: np.random.Generator) -> np.ndarray:
-        """Curriculum goal noise N(0, sigma^2) then clipping (spec training_loop §4.4)."""
+        """Curriculum goal noise N(0, sigma^2) then clipping, applied to every sampled curriculum goal."""
         std = np.asarray(self.goal_noise_f if check_mode(mode) == "forward" else self.goal_noise_a)
         g = np.asarray(goal, dtype=np.float64) + rng.normal(size=np.shape(goal)) * std
         return self.clip_goal(g, mode)
@@ -364,7 +364,7 @@ def sample_initial_observations(env_id: str, num: int, seed: int = 0):
 
     The curriculum's T* is built from these: rho_0,tar from the observations (plus noise,
     ``Task.noisy_initial_states``) and, where ``Task.target_goals`` is None, rho_tar from the
-    goals (spec training_loop §3.1)."""
+    goals."""
     env = make_eval_env(env_id, seed=seed)
     obs, goals = [], []
     for i in range(num):
@@ -433,7 +433,7 @@ class _MjRender:
 
 
 # =============================================================================================
-# Fetch Push / Pick&Place "ergodic" (spec envs §2) and Fetch Reach
+# Fetch Push / Pick&Place "ergodic" (the block cannot leave a box on the table) and Fetch Reach
 # =============================================================================================
 try:  # gymnasium-robotics prints a notice about its Adroit envs at import; this project uses none
     import farama_notifications
@@ -455,7 +455,7 @@ _FETCH_BLOCK_CENTRE = {"push": (1.34786948, 0.74894948), "pick_and_place": (1.34
 
 
 def _ergodic_fetch_xml(kind: str) -> str:
-    """The package's push.xml / pick_and_place.xml, made ergodic (spec envs §2.4):
+    """The package's push.xml / pick_and_place.xml, made ergodic:
     the table enlarged in +x, and the block's free joint replaced by three limited slide joints
     and a ball joint, so the block can never leave its +-0.15 m box or fall off the table."""
     fetch_dir = os.path.join(_FETCH_ASSETS, "fetch")
@@ -484,7 +484,7 @@ def _ergodic_fetch_xml(kind: str) -> str:
 
 
 class ErgodicFetchEnv(MujocoFetchEnv):
-    """gymnasium-robotics' Fetch Push / Pick&Place with the IBC "ergodic" model (spec envs §2.4).
+    """gymnasium-robotics' Fetch Push / Pick&Place with the IBC "ergodic" model.
 
     The block starts at (1.43, 0.76) + U(+-0.025)^2 (slide qpos; world = qpos + 0.025) on the
     table; goals are the standard Fetch goals around the mujoco-py initial gripper position (the
@@ -521,7 +521,7 @@ class ErgodicFetchEnv(MujocoFetchEnv):
             width=RENDER_SIZE,
             height=RENDER_SIZE,
         )
-        # goal sampling is centred on the block box (the mujoco-py initial gripper xy), spec §7.1
+        # goal sampling is centred on the mujoco-py initial gripper xy, as in the original env
         self.initial_gripper_xpos[:2] = _FETCH_BLOCK_CENTRE[kind]
 
     def _initialize_simulation(self):
@@ -609,12 +609,12 @@ def _fetch_pnp_core(render_mode):
 
 def _fetch_reach_core(render_mode):
     # The authors' FetchReachErgodicEnv is "identical to FetchReachEnv"; their loader forgot the
-    # branch for it (spec envs §1.1) -- we build the intended env.
+    # branch for it -- we build the intended env.
     return _FetchCore(MujocoFetchReachEnv(render_mode=render_mode, width=RENDER_SIZE, height=RENDER_SIZE))
 
 
 # =============================================================================================
-# Point-U-Maze (spec envs §3): kinematic point agent in a 12 x 12 U maze
+# Point-U-Maze: kinematic point agent in a 12 x 12 U maze (mujoco-maze's point env, rewritten)
 # =============================================================================================
 _UMAZE = ["BBBBB", "BREEB", "BBBEB", "BEEEB", "BBBBB"]  # rows = y index, columns = x index
 _MAZE_SCALE = 4.0
@@ -780,7 +780,7 @@ class PointUMazeCore:
 
 
 # =============================================================================================
-# Tabletop Manipulation (EARL; spec envs §4): kinematic, so the state update is exact numpy
+# Tabletop Manipulation (EARL): kinematic, so the state update is exact numpy
 # =============================================================================================
 _TABLETOP_LIMIT = 2.8
 _TABLETOP_MUG_GOALS = np.array([[-2.5, -1.0], [-2.5, 1.0], [0.0, 2.0], [0.0, -2.0]])  # red green blue grey
@@ -886,7 +886,7 @@ class TabletopCore:
 
 
 # =============================================================================================
-# Sawyer Door (EARL; spec envs §5): metaworld 3.1.1's door-close env with EARL's patches
+# Sawyer Door (EARL): metaworld 3.1.1's door-close env with EARL's patches
 # =============================================================================================
 from metaworld.envs.sawyer_door_close_v3 import SawyerDoorCloseEnvV3  # noqa: E402
 
@@ -895,7 +895,7 @@ _DOOR_INIT_HANDLE = np.array([0.01007495, 0.47104556, 0.10003595])  # door at -p
 
 
 class EarlSawyerDoorEnv(SawyerDoorCloseEnvV3):
-    """metaworld's SawyerDoorCloseEnvV3 patched as EARL's sawyer door (spec envs §5.6):
+    """metaworld's SawyerDoorCloseEnvV3 patched as EARL's sawyer door:
     hinge range [-1.4, 0], a light door (mass and inertia x 0.05, then ``mj_setConst`` so the
     constraint regularisation sees the new mass), the door body at (0.1, 0.95, 0.1), start angle
     -pi/3 + U(0, pi/20), hand start (0, 0.4, 0.2), fully observable, no path-length limit."""
@@ -1047,7 +1047,7 @@ TASKS = {
         env_id="TabletopManipulation", observation_dim=6, action_dim=3, phi_f=(0, 1, 2, 3), phi_a=(0, 1),
         threshold_f=0.2, threshold_a=0.2, attempt_length=100, hard_reset_horizon=200_000,
         eval_horizon=200, total_timesteps=2_000_000, cpu_total_timesteps=200_000, num_targets=5,
-        # T* = [the initial state, the 4 eval goals] (spec envs §4.5: the initial state is a target)
+        # T* = [the initial state, the 4 eval goals]: returning the mug to its start is a target too
         target_goals=tuple(map(tuple, np.concatenate(
             [[_TABLETOP_INIT], np.concatenate([np.zeros((4, 2)), _TABLETOP_MUG_GOALS], axis=1)]))),
         redraw_targets_each_update=True, init_target_noise=0.05,

@@ -9,7 +9,7 @@
 #   python ibc_c_learning.py --env-id FetchReach --curriculum    # with the bidirectional curriculum
 #
 # The paper did not add the curriculum to this variant and the authors released no code for it;
-# --curriculum is our addition.  C-learning follows its official code (spec/c_learning.md).
+# --curriculum is our addition.  C-learning follows its official code (Eysenbach et al., 2021).
 import collections
 import glob
 import json
@@ -70,7 +70,7 @@ class Args:
     log_frequency: int = 1000
     """print a progress line and log losses every this many environment steps"""
 
-    # ---- C-learning (official code defaults, spec c_learning §2.2) ---------------------------
+    # ---- C-learning (the defaults of its official code) --------------------------------------
     critic_hidden_dim: int = 256
     """width of the classifier's hidden layers"""
     critic_hidden_depth: int = 2
@@ -245,7 +245,7 @@ def check_args(args: Args) -> list:
 
 
 # =============================================================================================
-# Networks (spec c_learning §1.1, §2.2): (256, 256) ReLU MLPs, Glorot-uniform init
+# Networks: (256, 256) ReLU MLPs, Glorot-uniform init, as C-learning's official code
 # =============================================================================================
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # TF-Agents leaves log sigma unclamped; the clamp is our safety margin
 
@@ -284,7 +284,7 @@ class EnsembleLinear(nn.Module):
 
 class Classifier(nn.Module):
     """Twin classifiers C_k(s, a, g) = sigmoid(logit_k) as one fused ensemble.  Returns logits
-    (num_c, B): everything downstream works in logit space (spec c_learning §5.1)."""
+    (num_c, B): everything downstream works in logit space, which is numerically stable."""
 
     def __init__(self, in_dim, act_dim, hidden_dim, depth, num_c=2):
         super().__init__()
@@ -345,7 +345,7 @@ class Actor(nn.Module):
 
 
 def c_learning_critic_loss(logits, target_logits_next, n_next, gamma, w_clipping):
-    """TD C-learning loss of one batch (spec c_learning §1.2), in logit space, for each twin:
+    """TD C-learning loss of one batch, in logit space, for each twin:
 
         L = 1/B [ sum_{i < n_next} (1 - gamma) * BCE(logit_i, 1)                       (next-state positives)
                 + sum_{i >= n_next} (1 + gamma w_i) * BCE(logit_i, gamma w_i / (1 + gamma w_i)) ]   (random goals)
@@ -456,7 +456,7 @@ class CLearningReplayBuffer:
 
     A batch is ``[next | random]`` with one integer split n_next = round(B * relabel_next_prob):
     rows [0, n_next) take g = phi(s') (label 1); rows [n_next, B) take g = phi(s_t) of a random
-    permutation of those same rows, i.e. goals from the replay marginal (spec c_learning §1.3)."""
+    permutation of those same rows, i.e. goals from the replay marginal."""
 
     def __init__(self, capacity, obs_dim, goal_dim, act_dim, relabel_next_prob, rng):
         self.capacity, self.rng, self.relabel_next_prob = capacity, rng, relabel_next_prob
@@ -519,7 +519,7 @@ REPLAY_BUFFER = CLearningReplayBuffer
 
 
 def agent_input(obs: dict) -> np.ndarray:
-    """Classifier and policy see concat(s_full, g) (spec c_learning §3.1)."""
+    """Classifier and policy see concat(s_full, g)."""
     return np.concatenate([obs["observation"], obs["desired_goal"]])
 
 
@@ -795,7 +795,7 @@ def train(args: Args, env=None, eval_env=None):
     buffers = {m: CLearningReplayBuffer(args.buffer_size, task.observation_dim, task.goal_dim, act_dim,
                                         args.relabel_next_prob, rng) for m in modes}
 
-    # ---- T* = (rho_0,tar, rho_tar): K target pairs (spec training_loop §3.1) --------------------
+    # ---- T* = (rho_0,tar, rho_tar): K target pairs ------------------------------------------------
     k = args.num_curriculum_goals
     init_obs, eval_goals = envs_reset_free.sample_initial_observations(args.env_id, k, seed=args.seed + 30_000)
     if task.target_goals is None:
@@ -810,7 +810,7 @@ def train(args: Args, env=None, eval_env=None):
 
     def draw_goal(mode, obs):
         """A goal for the next attempt, redrawn while it is already satisfied at the current state
-        (spec training_loop §3.2): forward goals fall back to the task's own goal after
+        (a goal reached before the attempt starts teaches nothing): forward goals fall back to the task's own goal after
         ``goal_redraws`` satisfied draws, auxiliary goals keep the last draw."""
         achieved = task.phi(obs["observation"], mode)
         for _ in range(max(1, args.goal_redraws)):

@@ -255,7 +255,7 @@ def check_args(args: Args) -> list:
 
 
 # =============================================================================================
-# Networks (spec training_loop §1): LayerNorm+tanh trunk, 3x512 ReLU MLPs, orthogonal init
+# Networks (paper Table 2): LayerNorm+tanh trunk, 3x512 ReLU MLPs, orthogonal init
 # =============================================================================================
 LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
 
@@ -388,7 +388,7 @@ class SACAgent:
         a = a.clamp(-1.0, 1.0)[0].cpu().numpy()
         if not np.isfinite(a).all():
             raise Diverged("actor output")
-        return a  # one scalar range for all dims (spec envs §1.9)
+        return a  # one scalar range, [-1, 1], for every action dim of every task
 
     def update(self, batch: dict, global_step: int) -> dict:
         args = self.args
@@ -792,7 +792,7 @@ def train(args: Args, env=None, eval_env=None):
                                   lambda ag, g, m=m: env.compute_reward(ag, g, {"mode": m}), args.her_future_k, rng)
                for m in modes}
 
-    # ---- T* = (rho_0,tar, rho_tar): K target pairs (spec training_loop §3.1) --------------------
+    # ---- T* = (rho_0,tar, rho_tar): K target pairs ------------------------------------------------
     k = args.num_curriculum_goals
     init_obs, eval_goals = envs_reset_free.sample_initial_observations(args.env_id, k, seed=args.seed + 30_000)
     if task.target_goals is None:
@@ -807,7 +807,7 @@ def train(args: Args, env=None, eval_env=None):
 
     def draw_goal(mode, obs):
         """A goal for the next attempt, redrawn while it is already satisfied at the current state
-        (spec training_loop §3.2): forward goals fall back to the task's own goal after
+        (a goal reached before the attempt starts teaches nothing): forward goals fall back to the task's own goal after
         ``goal_redraws`` satisfied draws, auxiliary goals keep the last draw."""
         achieved = task.phi(obs["observation"], mode)
         for _ in range(max(1, args.goal_redraws)):
