@@ -84,8 +84,9 @@ class Task:
     # U(-x, x) jitter added to every target goal, drawn from the run's seed (PointUMaze's
     # waypoints), so that seeds differ in T* as the paper's seed bands assume.
     target_goal_jitter: float = 0.0
-    # the training env's own forward goals (naive RL's goals) are the target goals (PointUMaze's
-    # waypoints along the U) instead of the evaluation goal
+    # the training env's own forward goals (the goals of the variants without the curriculum) are
+    # the target goals rather than the evaluation goals: the 30 waypoints along the U, the 5
+    # Tabletop states (the start and the 4 pads), the door's open and closed handle positions
     train_on_target_goals: bool = False
     plot_dims_f: tuple = (0, 1)  # 2-D projection of forward goals for the curriculum figure
     plot_dims_a: tuple = (0, 1)  # ... of auxiliary goals
@@ -266,8 +267,8 @@ class ResetFreeGoalEnv(gym.Env):
     # ---- goal interface ----------------------------------------------------------------------
     def sample_task_goal(self) -> np.ndarray:
         """A forward goal from the task's own goal distribution (the one ``reset()`` commands):
-        g_eval for the evaluation env; for the training env the training goals (g_eval, except
-        PointUMaze, whose training goals are the 30 waypoints along the U)."""
+        g_eval for the evaluation env; for the training env its training goals (the target list
+        where ``Task.train_on_target_goals``, else g_eval)."""
         if not self.episodic and self.train_goals is not None:
             return self.train_goals[self.np_random.integers(len(self.train_goals))].copy()
         return np.asarray(self.core.sample_eval_goal(self.np_random), dtype=np.float64)
@@ -487,9 +488,11 @@ class ErgodicFetchEnv(MujocoFetchEnv):
     """gymnasium-robotics' Fetch Push / Pick&Place with the IBC "ergodic" model.
 
     The block starts at (1.43, 0.76) + U(+-0.025)^2 (slide qpos; world = qpos + 0.025) on the
-    table; goals are the standard Fetch goals around the mujoco-py initial gripper position (the
-    centre of the block's box), so goal square and block square coincide on every MuJoCo
-    version."""
+    table; goals are the standard Fetch goals, +-0.15 m around the mujoco-py initial gripper
+    position on every MuJoCo version.  The block's box is the released slide range, centred on
+    that same point in joint coordinates, which sit 2.5 cm off the world frame in x and y: in
+    world coordinates the block's box is the goal square shifted by +2.5 cm in x and y (goals
+    x in [1.198, 1.498], block x in [1.223, 1.523] for Push), as in the released env."""
 
     def __init__(self, kind: str, render_mode=None):
         self.kind = kind
@@ -1050,6 +1053,7 @@ TASKS = {
         # T* = [the initial state, the 4 eval goals]: returning the mug to its start is a target too
         target_goals=tuple(map(tuple, np.concatenate(
             [[_TABLETOP_INIT], np.concatenate([np.zeros((4, 2)), _TABLETOP_MUG_GOALS], axis=1)]))),
+        train_on_target_goals=True,
         redraw_targets_each_update=True, init_target_noise=0.05,
         init_target_clip=(((0, 1, 2, 3), -_TABLETOP_LIMIT, _TABLETOP_LIMIT),),
         goal_noise_f=(0.0, 0.0, 0.1, 0.1), goal_noise_a=(0.0, 0.0, 0.0, 0.0),
@@ -1064,6 +1068,7 @@ _door_common = dict(
     action_dim=4, phi_f=(4, 5, 6), phi_a=(0, 1, 2), threshold_f=0.02, threshold_a=0.05,
     attempt_length=200, hard_reset_horizon=200_000, eval_horizon=300, total_timesteps=2_000_000,
     cpu_total_timesteps=200_000, num_targets=2, target_goals=(tuple(_DOOR_INIT_HANDLE), tuple(_DOOR_GOAL_HANDLE)),
+    train_on_target_goals=True,
     redraw_targets_each_update=True, init_target_noise=0.05, init_target_clip=(((6,), 0.1, 0.11),),
     goal_noise_f=(0.005, 0.005, 0.0), goal_noise_a=(0.0, 0.0, 0.0),
     goal_clip_f=_clip(3, {2: (0.1, 0.11)}), goal_clip_a=_clip(3), pool_min_displacement=0.01,

@@ -502,3 +502,41 @@ def test_get_state_set_state_continues_bit_identically(env_id):
     for x, y in ((a.reset()[0], b.reset()[0]), (a.sample_task_goal(), b.sample_task_goal())):
         x, y = (x["observation"], y["observation"]) if isinstance(x, dict) else (x, y)
         np.testing.assert_array_equal(x, y)  # the generators continue too
+
+
+def test_sawyer_door_closed_side_behaviour_is_pinned():
+    """Under MuJoCo 3.3 the scripted push closes the door at step 88 and, pushed on, carries it
+    0.23 rad past its closed limit (the limit is soft, as in EARL's own model on this MuJoCo).
+    A change to the door patch moves these numbers."""
+    env = E.make_env("SawyerDoor", seed=0)
+    obs, _ = env.reset()
+    hinge = np.array([-0.085, 0.85])
+    angles, closed_at = [], None
+    for t in range(300):
+        ee, handle = obs["observation"][0:3], obs["observation"][4:7]
+        radial = handle[:2] - hinge
+        radial /= np.linalg.norm(radial)
+        tangent = np.array([-radial[1], radial[0]])  # closing direction
+        pre = np.r_[handle[:2] - 0.07 * tangent, handle[2]]
+        if t < 60 and np.linalg.norm(ee - pre) > 0.02:
+            target = pre + (np.array([0, 0, 0.08]) if np.linalg.norm((ee - pre)[:2]) > 0.03 else 0)
+        else:
+            target = np.r_[handle[:2] + 0.08 * tangent, handle[2]]  # keep pushing after it closes
+        obs, *_ = env.step(np.r_[np.clip((target - ee) * 50, -1, 1), -1.0])
+        angles.append(env.core.door_angle())
+        if closed_at is None and np.linalg.norm(obs["observation"][4:7] - E._DOOR_GOAL_HANDLE) <= 0.02:
+            closed_at = t
+    assert closed_at is not None and 80 <= closed_at <= 96, closed_at
+    assert 0.18 <= max(angles) <= 0.28, max(angles)
+    assert 0.18 <= angles[-1] <= 0.28, angles[-1]  # it stays pressed past the limit while pushed
+
+
+@pytest.mark.parametrize("env_id", ["TabletopManipulation", "SawyerDoor", "PointUMaze"])
+def test_training_goals_are_the_target_list_like_the_original(env_id):
+    """The original training envs draw their goals (those of the variants without a curriculum)
+    from the target list: Tabletop's start and 4 pads, the door's open and closed positions."""
+    task = E.TASKS[env_id]
+    env = E.make_env(env_id, seed=0)
+    env.reset()
+    drawn = {tuple(env.sample_task_goal()) for _ in range(300)}
+    assert drawn == {tuple(g) for g in task.target_goal_set(0)}
