@@ -36,7 +36,7 @@ import math
 import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Callable, Optional
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; osmesa/glfw do not work here
 
@@ -88,6 +88,10 @@ class Task:
     # the target goals rather than the evaluation goals: the 30 waypoints along the U, the 5
     # Tabletop states (the start and the 4 pads), the door's open and closed handle positions
     train_on_target_goals: bool = False
+    # g -> the full observation a forward goal stands for (goal-conditioned learners that match
+    # whole states, e.g. C-learning's --goal-space state), given a reference observation from
+    # rho_0; None: the reference with its phi_f dims set to g
+    goal_state_fn: Optional[Callable] = field(default=None, compare=False, repr=False)
     plot_dims_f: tuple = (0, 1)  # 2-D projection of forward goals for the curriculum figure
     plot_dims_a: tuple = (0, 1)  # ... of auxiliary goals
     description: str = ""
@@ -132,6 +136,18 @@ class Task:
     def compute_reward(self, achieved_goal, desired_goal, mode: str) -> np.ndarray:
         """Sparse reward in {-1, 0}: 0 iff the goal is reached under ``mode``'s threshold."""
         return self.is_success(achieved_goal, desired_goal, mode).astype(np.float64) - 1.0
+
+    def goal_state(self, goal, mode: str, reference) -> np.ndarray:
+        """The full observation that ``goal`` stands for under ``mode``.  Forward: the task's own
+        lift of the goal (``goal_state_fn``: the object at g, what follows from it, velocities
+        zero); auxiliary: the reference rho_0 observation with the agent (phi_a) at g."""
+        s = np.array(reference, dtype=np.float64)
+        g = np.asarray(goal, dtype=np.float64)
+        if check_mode(mode) == "forward" and self.goal_state_fn is not None:
+            return self.goal_state_fn(g, s)
+        idx = self._phi_f_idx if mode == "forward" else self._phi_a_idx
+        s[idx] = g[: len(idx)]
+        return s
 
     def target_goal_set(self, seed: int) -> Optional[np.ndarray]:
         """The run's rho_tar list: ``target_goals`` plus the seed's jitter (None if the task
@@ -1001,6 +1017,48 @@ def _clip(g, lo=None, hi=None):
     return tuple(low), tuple(high)
 
 
+# Goal states: the full observation a forward goal stands for (see Task.goal_state).  The
+# evaluation goal states of EARL's tasks are the model for these; the others are our choice.
+def _fetch_block_goal_state(g, s):
+    """Fetch Push / Pick&Place: the block at g, the gripper where the reference has it, the
+    relative position that follows, the block's rotation as at rest, every velocity zero."""
+    s[3:6] = g[:3]
+    s[6:9] = g[:3] - s[0:3]
+    s[14:] = 0.0
+    return s
+
+
+def _fetch_reach_goal_state(g, s):
+    """Fetch Reach: the gripper at g, fingers as in the reference, velocities zero."""
+    s[0:3] = g[:3]
+    s[5:] = 0.0
+    return s
+
+
+def _maze_goal_state(g, s):
+    """Point-U-Maze: the point at g with the reference's heading, at rest."""
+    s[0:2] = g[:2]
+    s[3:6] = 0.0
+    return s
+
+
+def _tabletop_goal_state(g, s):
+    """Tabletop: EARL's goal states -- hand and mug at g, the mug released (flags -1, -1)."""
+    s[0:4] = g[:4]
+    s[4:6] = -1.0
+    return s
+
+
+def _door_goal_state(g, s):
+    """Sawyer door: EARL's goal state -- the gripper at the handle, open (1), the handle at g;
+    SawyerDoorVel's handle velocity zero."""
+    s[0:3] = g[:3]
+    s[3] = 1.0
+    s[4:7] = g[:3]
+    s[7:] = 0.0
+    return s
+
+
 _PUSH_BOX = {0: (1.19786948, 1.49786948), 1: (0.59894948, 0.89894948)}  # authors' clips (qpos numbers)
 _FETCH_INIT_CLIP = (((2,), 0.42, 1.0), ((3,), 1.19786948, 1.49786948), ((4,), 0.59894948, 0.89894948))
 
@@ -1010,7 +1068,7 @@ _fetch_block_common = dict(
     attempt_length=50, hard_reset_horizon=100_000, eval_horizon=50, total_timesteps=2_000_000, cpu_total_timesteps=200_000,
     num_targets=50, target_goals=None, redraw_targets_each_update=False, init_target_noise=0.05,
     goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3, goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
-    pool_min_displacement=0.01,
+    pool_min_displacement=0.01, goal_state_fn=_fetch_block_goal_state,
 )
 
 TASKS = {
@@ -1033,7 +1091,7 @@ TASKS = {
         redraw_targets_each_update=False, init_target_noise=0.05, init_target_clip=(((2,), 0.42, 1.0),),
         goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3,
         goal_clip_f=_clip(3, {2: (0.42, 1.0)}), goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
-        pool_min_displacement=0.01,
+        pool_min_displacement=0.01, goal_state_fn=_fetch_reach_goal_state,
         description="move the gripper to a goal; phi_f = phi_a = gripper position",
     ),
     "PointUMaze": Task(
@@ -1043,7 +1101,7 @@ TASKS = {
         target_goals=tuple(map(tuple, _UMAZE_WAYPOINTS)), target_goal_jitter=0.1, train_on_target_goals=True,
         redraw_targets_each_update=False, init_target_noise=0.1, init_target_clip=(),
         goal_noise_f=(0.3, 0.3), goal_noise_a=(0.3, 0.3), goal_clip_f=_clip(2), goal_clip_a=_clip(2),
-        pool_min_displacement=0.1,
+        pool_min_displacement=0.1, goal_state_fn=_maze_goal_state,
         description="walk the point from (0, 0) around the U to (0, 8)",
     ),
     "TabletopManipulation": Task(
@@ -1059,7 +1117,7 @@ TASKS = {
         goal_noise_f=(0.0, 0.0, 0.1, 0.1), goal_noise_a=(0.0, 0.0, 0.0, 0.0),
         goal_clip_f=_clip(4, {d: (-_TABLETOP_LIMIT, _TABLETOP_LIMIT) for d in range(4)}),
         goal_clip_a=_clip(4, {d: (-_TABLETOP_LIMIT, _TABLETOP_LIMIT) for d in range(2)} | {2: (0.0, 0.0), 3: (0.0, 0.0)}),
-        pool_min_displacement=0.01, plot_dims_f=(2, 3), plot_dims_a=(0, 1),
+        pool_min_displacement=0.01, plot_dims_f=(2, 3), plot_dims_a=(0, 1), goal_state_fn=_tabletop_goal_state,
         description="carry the mug to one of four pads and bring the hand back to (0, 0)",
     ),
 }
@@ -1072,6 +1130,7 @@ _door_common = dict(
     redraw_targets_each_update=True, init_target_noise=0.05, init_target_clip=(((6,), 0.1, 0.11),),
     goal_noise_f=(0.005, 0.005, 0.0), goal_noise_a=(0.0, 0.0, 0.0),
     goal_clip_f=_clip(3, {2: (0.1, 0.11)}), goal_clip_a=_clip(3), pool_min_displacement=0.01,
+    goal_state_fn=_door_goal_state,
 )
 TASKS["SawyerDoor"] = Task(env_id="SawyerDoor", observation_dim=7, **_door_common,
                            description="close the door (handle within 2 cm of its closed position)")

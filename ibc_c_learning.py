@@ -97,6 +97,8 @@ class Args:
     """fraction of each batch whose goal is the next state (positives); the rest get random replay goals"""
     actor_loss: Literal["C", "logC"] = "C"
     """actor objective: maximise min C (official default) or log min C (the paper's form)"""
+    goal_space: Literal["state", "task"] = "state"
+    """'state': the classifier's goals are whole observations (C-learning's own setting and the paper's); 'task': the task's goal coordinates phi_f / phi_a"""
     buffer_size: int = 1_000_000
     """capacity of each agent's replay buffer (transitions)"""
     random_steps: int = 10000
@@ -523,6 +525,23 @@ def agent_input(obs: dict) -> np.ndarray:
     return np.concatenate([obs["observation"], obs["desired_goal"]])
 
 
+def goal_space_view(task, goal_space: str, reference):
+    """The env observation as the classifier sees it.  'task': unchanged (goals in phi_f / phi_a).
+    'state': achieved goal = the whole observation, desired goal = the full state the env's goal
+    stands for (``Task.goal_state`` with a fixed rho_0 reference observation), so C-learning
+    must match the entire desired future state, as in the paper's Section 5.3.  Success, the
+    switching rule and the normalised distance stay in the task's goal space."""
+    if goal_space == "task":
+        return lambda obs, mode: obs
+
+    def view(obs, mode):
+        o = obs["observation"]
+        return {"observation": o, "achieved_goal": o.copy(),
+                "desired_goal": task.goal_state(obs["desired_goal"], mode, reference)}
+
+    return view
+
+
 # =============================================================================================
 # Bidirectional curriculum (Section 4.2): trajectory pool, Eq. (hgg_cost), Eq. (hgg)
 # =============================================================================================
@@ -648,7 +667,7 @@ class BidirectionalCurriculum:
         return self.task.noisy_goal(goals[self.rng.integers(len(goals))], mode, self.rng)
 
 
-def make_value_fn(agent: CLearningAgent, task, num_samples, gamma, chunk=512):
+def make_value_fn(agent: CLearningAgent, task, num_samples, gamma, goal_of, chunk=512):
     """The value proxy of C-learning for Eq. (hgg_cost).
 
     The classifier estimates C(s, a, g) = p+(g | s, a) / (p+(g | s, a) + p(g)): the probability
@@ -665,7 +684,7 @@ def make_value_fn(agent: CLearningAgent, task, num_samples, gamma, chunk=512):
     @torch.no_grad()
     def value_fn(s0, states, mask):
         idx_i, _ = np.nonzero(mask)
-        x = np.concatenate([s0[idx_i], task.phi_f_of(states[mask])], axis=1)
+        x = np.concatenate([s0[idx_i], goal_of(states[mask])], axis=1)  # goal_of: phi_f, or the whole state
         out = np.empty(len(x))
         for a in range(0, len(x), chunk):
             xb = torch.as_tensor(x[a:a + chunk], dtype=torch.float32, device=agent.device)
@@ -715,7 +734,7 @@ def next_mode(mode: str, succeeded: bool, use_auxiliary: bool, always_auxiliary:
 # =============================================================================================
 # Evaluation: deterministic forward policy; success rate and normalised distance
 # =============================================================================================
-def evaluate(agent: CLearningAgent, eval_env, num_episodes, record=False):
+def evaluate(agent: CLearningAgent, eval_env, num_episodes, record=False, view=lambda obs, mode: obs):
     """Success rate, return, and the normalised distance to the goal, averaged over episodes:
 
         normalized_distance = ||phi_f(s_final) - g|| / ||phi_f(s_0) - g||
@@ -732,7 +751,7 @@ def evaluate(agent: CLearningAgent, eval_env, num_episodes, record=False):
         if video:
             frames.append(env.render())
         while True:
-            obs, r, terminated, truncated, info = env.step(agent.act(agent_input(obs), deterministic=True))
+            obs, r, terminated, truncated, info = env.step(agent.act(agent_input(view(obs, "forward")), deterministic=True))
             ret += r  # reported only; never used for learning
             if video:
                 frames.append(env.render())
@@ -786,13 +805,14 @@ def train(args: Args, env=None, eval_env=None):
     if eval_env is None:  # rendering never changes the simulation, so a video changes no logged number
         eval_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 10_000,
                                                  render_mode="rgb_array" if args.capture_video else None)
-    in_dim = task.observation_dim + task.goal_dim
+    goal_dim = task.observation_dim if args.goal_space == "state" else task.goal_dim  # the classifier's goals
+    in_dim = task.observation_dim + goal_dim
     act_dim = task.action_dim
 
     # ---- the two agents, each with its own replay buffer (no rewards stored) --------------------
     modes = ("forward", "auxiliary") if (args.auxiliary and not args.oracle) else ("forward",)
     agents = {m: CLearningAgent(in_dim, act_dim, args, device) for m in modes}
-    buffers = {m: CLearningReplayBuffer(args.buffer_size, task.observation_dim, task.goal_dim, act_dim,
+    buffers = {m: CLearningReplayBuffer(args.buffer_size, task.observation_dim, goal_dim, act_dim,
                                         args.relabel_next_prob, rng) for m in modes}
 
     # ---- T* = (rho_0,tar, rho_tar): K target pairs ------------------------------------------------
@@ -806,7 +826,9 @@ def train(args: Args, env=None, eval_env=None):
     max_dis = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], target_goals[None]).max())
     curriculum = BidirectionalCurriculum(task, args, init_obs, target_goals, max_dis, rng)
     pool = TrajectoryPool(args.curriculum_pool_size, task)
-    value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma)
+    view = goal_space_view(task, args.goal_space, init_obs[0])
+    value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma,
+                             (lambda states: states) if args.goal_space == "state" else task.phi_f_of)
 
     def draw_goal(mode, obs):
         """A goal for the next attempt, redrawn while it is already satisfied at the current state
@@ -898,7 +920,7 @@ def train(args: Args, env=None, eval_env=None):
     def log_eval(step):
         nonlocal deployed_policy_metric, last_eval_step, eval_success
         success, ret, distance, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes,
-                                                  args.capture_video)
+                                                  args.capture_video, view)
         # Eq. (arl): the policy deployed during (last_eval_step, step] is the one evaluated at
         # last_eval_step, so that interval is charged 1 - (the previous evaluation's success).
         if step > last_eval_step:
@@ -946,7 +968,8 @@ def train(args: Args, env=None, eval_env=None):
             agent, buffer = agents[mode], buffers[mode]
 
             # ---- act, then update only the acting agent (one gradient step per env step) ------
-            x = agent_input(obs)
+            seen = view(obs, mode)
+            x = agent_input(seen)
             if global_step < args.random_steps:
                 action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
             else:
@@ -957,9 +980,9 @@ def train(args: Args, env=None, eval_env=None):
                 losses.setdefault(mode, {}).update(new_losses)
 
             next_obs, _reward, terminated, truncated, info = env.step(action)  # the reward is never used
-            for key, value in (("obs", obs["observation"]), ("ag", obs["achieved_goal"]),
+            for key, value in (("obs", obs["observation"]), ("ag", seen["achieved_goal"]),
                                ("action", action), ("next_obs", next_obs["observation"]),
-                               ("next_ag", next_obs["achieved_goal"])):
+                               ("next_ag", view(next_obs, mode)["achieved_goal"])):
                 attempt[key].append(value)
             attempt["states"].append(next_obs["observation"])
             obs = next_obs
@@ -1166,7 +1189,11 @@ def variant_name(args: Args) -> str:
 def default_run_name(args: Args) -> str:
     """env id, experiment, variant, seed, start time and process id: unique even for two
     starts in the same second."""
-    return f"{args.env_id}__{args.exp_name}__{variant_name(args)}__{args.seed}__{int(time.time())}_{os.getpid()}"
+    name = f"{args.env_id}__{args.exp_name}__{variant_name(args)}__{args.seed}__{int(time.time())}_{os.getpid()}"
+    suffix = 1
+    while os.path.exists(os.path.join("runs", name + (f"_{suffix}" if suffix > 1 else ""))):
+        suffix += 1  # a second run of this process within the same second
+    return name + (f"_{suffix}" if suffix > 1 else "")
 
 
 def format_duration(seconds: float) -> str:

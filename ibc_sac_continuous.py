@@ -1158,7 +1158,11 @@ def variant_name(args: Args) -> str:
 def default_run_name(args: Args) -> str:
     """env id, experiment, variant, seed, start time and process id: unique even for two
     starts in the same second."""
-    return f"{args.env_id}__{args.exp_name}__{variant_name(args)}__{args.seed}__{int(time.time())}_{os.getpid()}"
+    name = f"{args.env_id}__{args.exp_name}__{variant_name(args)}__{args.seed}__{int(time.time())}_{os.getpid()}"
+    suffix = 1
+    while os.path.exists(os.path.join("runs", name + (f"_{suffix}" if suffix > 1 else ""))):
+        suffix += 1  # a second run of this process within the same second
+    return name + (f"_{suffix}" if suffix > 1 else "")
 
 
 def format_duration(seconds: float) -> str:

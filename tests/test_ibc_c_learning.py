@@ -107,19 +107,20 @@ class CorruptRewardEnv(E.ResetFreeGoalEnv):
         return self.garbage.normal(size=np.shape(achieved_goal)[:-1]) * 50
 
 
-def final_losses(module, env, tmp_path):
+def final_losses(module, env, tmp_path, **kw):
     args = module.Args(env_id="PointUMaze", total_timesteps=260, eval_frequency=10**6, num_eval_episodes=1,
                        critic_hidden_dim=16, actor_hidden_dim=16, batch_size=16, learning_starts=60,
-                       random_steps=30, log_frequency=10**6, seed=3)
+                       random_steps=30, log_frequency=10**6, seed=3, **kw)
     torch.manual_seed(0)
     stats = module.train(args, env=env, eval_env=E.make_eval_env("PointUMaze"))
     return stats["losses"]
 
 
-def test_learner_never_reads_the_reward(tmp_path, monkeypatch):
+@pytest.mark.parametrize("goal_space", ["state", "task"])
+def test_learner_never_reads_the_reward(tmp_path, monkeypatch, goal_space):
     monkeypatch.chdir(tmp_path)
-    clean = final_losses(C, E.make_env("PointUMaze", seed=0), tmp_path)
-    corrupt = final_losses(C, CorruptRewardEnv(), tmp_path)
+    clean = final_losses(C, E.make_env("PointUMaze", seed=0), tmp_path, goal_space=goal_space)
+    corrupt = final_losses(C, CorruptRewardEnv(), tmp_path, goal_space=goal_space)
     assert clean["forward"] and clean == corrupt
     # control: the SAC learner does read rewards, and the same corruption changes its losses
     clean_sac = final_losses(S, E.make_env("PointUMaze", seed=0), tmp_path)
@@ -155,7 +156,7 @@ def test_value_proxy_range_and_monotonicity():
     task = E.TASKS["FetchReach"]
     args = C.Args(critic_hidden_dim=16, actor_hidden_dim=16)
     agent = C.CLearningAgent(task.observation_dim + task.goal_dim, task.action_dim, args, torch.device("cpu"))
-    fn = C.make_value_fn(agent, task, num_samples=4, gamma=0.99)
+    fn = C.make_value_fn(agent, task, num_samples=4, gamma=0.99, goal_of=task.phi_f_of)
     states = np.random.default_rng(0).normal(size=(10, 5, task.observation_dim))
     v = fn(states[:, 0], states, np.ones((10, 5), bool))
     assert v.shape == (50,) and (v <= 0).all() and (v >= -100).all()
@@ -172,3 +173,35 @@ def test_classifier_many_actions_matches_per_action_calls():
     clf = C.Classifier(7, 3, 16, 2)
     x, acts = torch.randn(5, 7), torch.rand(4, 5, 3) * 2 - 1
     torch.testing.assert_close(clf.forward_many_actions(x, acts), torch.stack([clf(x, acts[m]) for m in range(4)], 1))
+
+
+@pytest.mark.parametrize("env_id", ["FetchReach", "TabletopManipulation"])
+def test_smoke_task_goal_space(tmp_path, env_id):
+    res = run_script(SCRIPT, SHORT + ["--env-id", env_id, "--goal-space", "task", "--curriculum"], cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    scalars, _, _ = read_events(tmp_path)
+    assert TAGS <= set(scalars)
+
+
+def test_state_goal_space_lifts_goals_to_the_evaluation_goal_states():
+    """In 'state' the classifier sees whole observations; the eval goal becomes EARL's goal state."""
+    door = E.TASKS["SawyerDoor"]
+    env = E.make_eval_env("SawyerDoor", seed=0)
+    obs, _ = env.reset()
+    view = C.goal_space_view(door, "state", obs["observation"])
+    seen = view(obs, "forward")
+    np.testing.assert_allclose(seen["desired_goal"], [0.29072163, 0.74286009, 0.10003595, 1.0,
+                                                      0.29072163, 0.74286009, 0.10003595])
+    np.testing.assert_array_equal(seen["achieved_goal"], obs["observation"])
+    table = E.TASKS["TabletopManipulation"]
+    g = np.array([0.0, 0.0, -2.5, 1.0])
+    np.testing.assert_array_equal(table.goal_state(g, "forward", np.zeros(6)), [0, 0, -2.5, 1.0, -1, -1])
+    # auxiliary: the reference state with the agent at the goal; phi of a lifted goal is the goal
+    for env_id, task in E.TASKS.items():
+        ref = E.sample_initial_observations(env_id, 1, seed=0)[0][0]
+        for mode in E.MODES:
+            goal = task.phi(ref, mode) + 0.01 * (np.arange(task.goal_dim) < len(task.phi_f if mode == "forward" else task.phi_a))
+            lifted = task.goal_state(goal, mode, ref)
+            assert lifted.shape == (task.observation_dim,)
+            np.testing.assert_allclose(task.phi(lifted, mode), goal, err_msg=f"{env_id} {mode}")
+    assert C.goal_space_view(door, "task", None)(obs, "forward") is obs
