@@ -567,15 +567,64 @@ class TrajectoryPool:
         return len(self.trajectories)
 
 
-def curriculum_cost(task, states, mask, values, target_inits, target_goals, c, value_scale):
+def goal_distances(task, states, target_goals):
+    """d(phi_f(s_t^i), g*_j) for every pool state and target: (N, T, K)."""
+    return np.linalg.norm(task.phi_f_of(states)[:, :, None, :] - target_goals[None, None], axis=-1)
+
+
+def pool_values(task, states, mask, value_fn, dist, value_scale, v_min):
+    """V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can change the matching of Eq. (hgg), and a
+    value that keeps a state out of every argmin elsewhere.  Two exact reductions:
+
+    * V depends on t only through phi_f(s_t): a run of states with the same goal coordinates
+      (a block or a door that did not move) is valued once.
+    * The cost term of Eq. (hgg_cost), d_tj - value_scale * V_t, is never below d_tj.  The
+      states closest to each target are valued first; their terms bound min_t from above, and a
+      state whose distance to every target exceeds that bound can never be the argmin -- it
+      gets ``v_min``, which keeps its term above the bound too.
+
+    With a deterministic value function the chosen (trajectory, t*) pairs and the total cost
+    equal those of the full pass.  With sampled actions, the skipped states never enter the
+    matching and every valued goal gets one estimate with the distribution it had, so the
+    matching is the same in distribution.  Returns the values and the number of states valued."""
+    n, t_max = mask.shape
+    goals = task.phi_f_of(states)
+    new_goal = np.ones(mask.shape, dtype=bool)
+    new_goal[:, 1:] = np.any(goals[:, 1:] != goals[:, :-1], axis=-1)
+    new_goal &= mask
+    group = np.cumsum(new_goal.ravel()).reshape(mask.shape) - 1  # run of equal goals -> one id
+    group_value = np.full(int(new_goal.sum()), np.nan)
+    heads = np.flatnonzero(new_goal.ravel())  # the first state of every run, row-major
+
+    def value(selected):
+        todo = np.unique(group[selected])
+        todo = todo[np.isnan(group_value[todo])]
+        if len(todo):
+            rep = np.zeros(n * t_max, dtype=bool)
+            rep[heads[todo]] = True
+            group_value[todo] = value_fn(states[:, 0], states, rep.reshape(mask.shape))  # one batched pass
+
+    d = np.where(mask[:, :, None], dist, np.inf)
+    closest = np.zeros(mask.shape, dtype=bool)
+    closest[np.arange(n)[:, None], d.argmin(axis=1)] = True
+    value(closest & mask)
+    known = ~np.isnan(group_value[group]) & mask
+    term = np.where(known[:, :, None], d - value_scale * np.nan_to_num(group_value[group])[:, :, None], np.inf)
+    bound = term.min(axis=1, keepdims=True)  # (N, 1, K): min_t of the cost term is at most this
+    value(mask & ~known & (d <= bound).any(axis=2))  # the rest: d > bound, so never the argmin
+    values = np.where(mask & ~np.isnan(group_value[group]), np.nan_to_num(group_value[group]), v_min)
+    return values, int((~np.isnan(group_value)).sum())
+
+
+def curriculum_cost(task, states, mask, values, target_inits, target_goals, c, value_scale, dist=None):
     """The cost of Eq. (hgg_cost) for every (trajectory i, target j):
 
         w_ij = c * ||phi_a(s0*_j) - phi_a(s_0^i)|| + min_t ( ||phi_f(s_g*_j) - phi_f(s_t^i)|| - value_scale * V_it )
 
     states (N, T, obs_dim) padded trajectories with validity mask (N, T); values (N, T) =
     V^{pi_f}(s_0^i, phi_f(s_t^i)).  Returns the cost (N, K) and the minimising t* (N, K)."""
-    goals = task.phi_f_of(states)  # (N, T, G)
-    dist = np.linalg.norm(goals[:, :, None, :] - target_goals[None, None], axis=-1)  # (N, T, K)
+    if dist is None:
+        dist = goal_distances(task, states, target_goals)  # (N, T, K)
     res = dist - value_scale * values[:, :, None]
     res[~mask] = np.inf
     t_star = res.argmin(axis=1)  # (N, K)
@@ -637,11 +686,12 @@ class BidirectionalCurriculum:
         for i, s in enumerate(trajs):
             states[i, : len(s)], mask[i, : len(s)] = s, True
         states[~mask] = states[:, :1].repeat(t_max, axis=1)[~mask]  # pad with s_0: finite, masked out
-        values = np.zeros((n, t_max))
-        values[mask] = value_fn(states[:, 0], states, mask)  # one batched pass over all pool states
+        # the value pass runs only where it can change the matching, once per run of equal goals
+        dist = goal_distances(task, states, self.target_goals)
+        values, n_valued = pool_values(task, states, mask, value_fn, dist, self.value_scale, -1.0 / (1.0 - self.args.gamma))
         check_finite({"values": values}, "curriculum")
         cost, t_star = curriculum_cost(task, states, mask, values, self.target_inits, self.target_goals,
-                                       self.args.curriculum_c, self.value_scale)
+                                       self.args.curriculum_c, self.value_scale, dist)
         # Eq. (with_constraint): each trajectory supplies at most one state.  With fewer distinct
         # trajectories than targets the matching is infeasible; like the released code we then
         # repeat the pool (here only as often as needed: ceil(K / N) copies).
@@ -660,6 +710,7 @@ class BidirectionalCurriculum:
             "auxiliary_distance": float(np.mean(task.goal_distance(
                 self.auxiliary_goals, task.phi_a_of(self.target_inits))) / self.max_dis),
             "update_seconds": time.perf_counter() - t0,
+            "valued_fraction": n_valued / float(mask.sum()),  # of the pool states, those the value pass ran on
         }
 
     def sample(self, mode):

@@ -10,6 +10,7 @@ and, where the script logs it, the normalised distance to the goal.
 """
 
 import argparse
+import csv
 import glob
 import os
 import subprocess
@@ -19,12 +20,9 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def read_scalar(run_dir, tag):
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    ea = EventAccumulator(run_dir, size_guidance={"scalars": 0})
-    ea.Reload()
-    return {e.step: e.value for e in ea.Scalars(tag)} if tag in ea.Tags()["scalars"] else {}
+def read_eval_csv(run_dir):
+    with open(os.path.join(run_dir, "eval.csv")) as f:
+        return list(csv.DictReader(f))
 
 
 def main():
@@ -62,12 +60,13 @@ def main():
     wall = time.time() - t0
     curves, dists = {}, {}
     for seed in a.seeds:
-        runs = sorted(glob.glob(os.path.join(workdir, "runs", f"{a.env_id}__{exp}__{seed}__*")))
+        runs = sorted(glob.glob(os.path.join(workdir, "runs", f"{a.env_id}__{exp}__*__{seed}__*")))
         if not runs:
             print(f"seed {seed}: no run directory (see the log)")
             continue
-        curves[seed] = read_scalar(runs[-1], "eval/success_rate")
-        dists[seed] = read_scalar(runs[-1], "eval/normalized_distance")
+        rows = read_eval_csv(runs[-1])
+        curves[seed] = {int(r["step"]): float(r["success_rate"]) for r in rows}
+        dists[seed] = {int(r["step"]): float(r["normalized_distance"]) for r in rows if "normalized_distance" in r}
     print(f"\n{a.script} {a.env_id} {' '.join(extra)}  ({wall / 60:.1f} min wall)")
     header = "step    " + "  ".join(f"success s{s}" for s in curves)
     if any(dists.values()):

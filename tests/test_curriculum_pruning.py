@@ -1,0 +1,92 @@
+"""The curriculum's value pass runs only where it can change the matching: the chosen
+(trajectory, t*) pairs and the total cost equal those of the full pass."""
+
+import numpy as np
+import pytest
+
+import envs_reset_free
+import ibc_c_learning
+import ibc_sac_continuous
+
+
+def deterministic_value_fn(task, calls):
+    """V(s_0, phi_f(s_t)) without sampling noise, in [-1/(1-gamma), 0]; counts the states valued."""
+    def value_fn(s0, states, mask):
+        i, t = np.nonzero(mask)
+        calls.append(len(i))
+        g0, g = task.phi_f_of(s0[i]), task.phi_f_of(states[i, t])
+        return -np.clip(25.0 * np.linalg.norm(g - g0, axis=1) + 7.0 * np.sin(g[:, 0] * 3.0 + i), 0.0, 100.0)
+    return value_fn
+
+
+def full_pass(task, states, mask, value_fn, dist, value_scale, v_min):
+    values = np.zeros(mask.shape)
+    values[mask] = value_fn(states[:, 0], states, mask)
+    return values, int(mask.sum())
+
+
+def pool_with_repeats(task, rng, n=60, length=30):
+    """Trajectories that often stand still (repeated goals) and wander far from the targets."""
+    pool = []
+    for k in range(n):
+        s = np.zeros((length, task.observation_dim))
+        steps = rng.normal(scale=0.6, size=(length, 2)) * (rng.random((length, 1)) < 0.4)  # 60 % of steps stand still
+        s[:, :2] = rng.uniform(-2, 10, 2) + np.cumsum(steps, axis=0) + (30.0 if k % 4 == 0 else 0.0)
+        pool.append(s[: rng.integers(5, length + 1)])
+    return pool
+
+
+@pytest.mark.parametrize("module", [ibc_sac_continuous, ibc_c_learning])
+@pytest.mark.parametrize("scaling", ["released", "paper"])
+def test_pruned_value_pass_gives_the_same_matching(module, scaling, monkeypatch):
+    task = envs_reset_free.TASKS["PointUMaze"]
+    k = 10
+    args = module.Args(env_id="PointUMaze", num_curriculum_goals=k, value_scaling=scaling)
+    obs, _ = envs_reset_free.sample_initial_observations("PointUMaze", k, seed=0)
+    targets = task.target_goal_set(0)[np.arange(k) % 30]
+    results = []
+    for prune in (True, False):
+        rng = np.random.default_rng(5)
+        cur = module.BidirectionalCurriculum(task, args, obs, targets, 11.3, np.random.default_rng(0))
+        pool = module.TrajectoryPool(1000, task)
+        pool.trajectories.extend(pool_with_repeats(task, rng))
+        calls = []
+        if not prune:
+            monkeypatch.setattr(module, "pool_values", full_pass)
+        out = cur.update(pool, deterministic_value_fn(task, calls))
+        results.append((cur.last_choice, out["cost"], cur.forward_goals.copy(), sum(calls), out))
+        monkeypatch.undo()
+    (choice_p, cost_p, goals_p, n_p, out_p), (choice_f, cost_f, goals_f, n_f, _) = results
+    np.testing.assert_array_equal(choice_p[0], choice_f[0])
+    np.testing.assert_array_equal(choice_p[1], choice_f[1])
+    assert cost_p == cost_f
+    np.testing.assert_array_equal(goals_p, goals_f)
+    assert n_p < 0.5 * n_f, (n_p, n_f)  # repeats and far states were skipped
+    assert out_p["valued_fraction"] == pytest.approx(n_p / sum(len(s) for s in pool.trajectories))
+
+
+def test_ties_and_clipped_values_keep_the_full_pass_argmin(monkeypatch):
+    """Values clipped at 0 and goals that repeat after a move (ties in the distance) are where a
+    careless bound would pick another t* than the full pass."""
+    task = envs_reset_free.TASKS["PointUMaze"]
+    k = 4
+    args = ibc_sac_continuous.Args(env_id="PointUMaze", num_curriculum_goals=k)
+    obs, _ = envs_reset_free.sample_initial_observations("PointUMaze", k, seed=0)
+    targets = np.array([[0.0, 0.0], [4.0, 0.0], [8.0, 0.0], [8.0, 8.0]])
+    base = np.zeros((12, task.observation_dim))
+    base[:, :2] = [[0, 0], [1, 0], [1, 0], [2, 0], [1, 0], [1, 0], [3, 0], [4, 0], [3, 0], [4, 0], [4, 0], [5, 0]]
+    trajs = [base + [i * 0.5, 0, 0, 0, 0, 0] for i in range(6)]
+    zero = lambda s0, states, m: np.zeros(m.sum())  # noqa: E731 -- every value clipped at 0
+    results = []
+    for prune in (True, False):
+        cur = ibc_sac_continuous.BidirectionalCurriculum(task, args, obs, targets, 11.3, np.random.default_rng(0))
+        pool = ibc_sac_continuous.TrajectoryPool(100, task)
+        pool.trajectories.extend(trajs)
+        if not prune:
+            monkeypatch.setattr(ibc_sac_continuous, "pool_values", full_pass)
+        out = cur.update(pool, zero)
+        results.append((cur.last_choice, out["cost"]))
+        monkeypatch.undo()
+    np.testing.assert_array_equal(results[0][0][0], results[1][0][0])
+    np.testing.assert_array_equal(results[0][0][1], results[1][0][1])
+    assert results[0][1] == results[1][1]
