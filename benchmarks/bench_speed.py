@@ -103,7 +103,7 @@ class TextbookSACAgent:
 def run(name, extra, a, module=S):
     args = module.Args(env_id=a.env_id, total_timesteps=a.learning_starts + a.steps, learning_starts=a.learning_starts,
                   random_steps=min(400, a.learning_starts), eval_frequency=10**9, num_eval_episodes=1,
-                  log_frequency=10**9, seed=a.seed, **extra)
+                  log_frequency=10**9, seed=a.seed, checkpoint_frequency=0, **extra)
     original = S.SACAgent
     if name == "textbook":
         S.SACAgent = TextbookSACAgent

@@ -115,12 +115,25 @@ C_ONLY = [(["--w-clipping", "inf"], "--w-clipping must be finite")]
                          [(s, e, m) for s in SCRIPTS for e, m in BAD_FLAGS]
                          + [("ibc_sac_continuous.py", e, m) for e, m in SAC_ONLY]
                          + [("ibc_c_learning.py", e, m) for e, m in C_ONLY])
-def test_bad_flag_is_refused_before_anything_is_written(tmp_path, script, extra, message):
-    res = run_script(script, ["--env-id", "FetchReach"] + extra, cwd=tmp_path, timeout=60)
-    assert res.returncode == 2, res.stderr[-2000:]
-    lines = [line for line in res.stderr.splitlines() if line.startswith("error:")]
-    assert any(message in line for line in lines), res.stderr
-    assert "Traceback" not in res.stderr
+def test_bad_flag_is_refused_before_anything_is_written(tmp_path, monkeypatch, capsys, script, extra, message):
+    """In-process (the same main() as the command line; a subprocess per case would cost a torch import)."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        MODULES[script].main(["--env-id", "FetchReach"] + extra)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2, err[-2000:]
+    lines = [line for line in err.splitlines() if line.startswith("error:")]
+    assert any(message in line for line in lines), err
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("script", SCRIPTS)
+def test_bad_flag_on_the_command_line_is_one_line_and_exit_2(tmp_path, script):
+    res = run_script(script, ["--env-id", "FetchReach", "--learning-rate", "nan", "--seed", "-1"], cwd=tmp_path,
+                     timeout=60)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert [line[:41] for line in res.stderr.splitlines() if line.strip()] == [
+        "error: --learning-rate must be finite, go", "error: --seed must be in [0, 2**32 - 1] ("]
     assert not (tmp_path / "runs").exists()
 
 
@@ -155,10 +168,12 @@ def test_default_run_names_name_the_variant_and_never_collide(module):
 
 
 @pytest.mark.parametrize("script", SCRIPTS)
-def test_an_existing_run_directory_is_never_mixed_into(tmp_path, script):
+def test_an_existing_run_directory_is_never_mixed_into(tmp_path, monkeypatch, capsys, script):
+    monkeypatch.chdir(tmp_path)
     (tmp_path / "runs" / "mine").mkdir(parents=True)
-    res = run_script(script, ["--env-id", "FetchReach", "--run-name", "mine"], cwd=tmp_path, timeout=60)
-    assert res.returncode == 2 and "runs/mine already exists" in res.stderr
+    with pytest.raises(SystemExit) as exit_info:
+        MODULES[script].main(["--env-id", "FetchReach", "--run-name", "mine"])
+    assert exit_info.value.code == 2 and "runs/mine already exists" in capsys.readouterr().err
     assert list((tmp_path / "runs" / "mine").iterdir()) == []
 
 
