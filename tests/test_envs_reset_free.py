@@ -350,6 +350,21 @@ def test_tabletop_scripted_grasp_move_place():
     assert core.hand[0] == pytest.approx(2.8) and core.mug[0] == pytest.approx(2.8)
 
 
+def door_push_action(observation, t, hinge=np.array([-0.085, 0.85])):
+    """A scripted closing push: get behind the handle (first 60 steps), then push it along the
+    closing direction, 8 cm ahead of the handle."""
+    ee, handle = observation[0:3], observation[4:7]
+    radial = handle[:2] - hinge
+    radial /= np.linalg.norm(radial)
+    tangent = np.array([-radial[1], radial[0]])  # closing direction
+    pre = np.r_[handle[:2] - 0.07 * tangent, handle[2]]
+    if t < 60 and np.linalg.norm(ee - pre) > 0.02:
+        target = pre + (np.array([0, 0, 0.08]) if np.linalg.norm((ee - pre)[:2]) > 0.03 else 0)
+    else:
+        target = np.r_[handle[:2] + 0.08 * tangent, handle[2]]
+    return np.r_[np.clip((target - ee) * 50, -1, 1), -1.0]
+
+
 def test_sawyer_door_hinge_range_and_scripted_close():
     env = E.make_eval_env("SawyerDoor", seed=0)
     obs, _ = env.reset()
@@ -357,20 +372,9 @@ def test_sawyer_door_hinge_range_and_scripted_close():
     angle0 = core.door_angle()
     assert -np.pi / 3 - 1e-6 <= angle0 <= -np.pi / 3 + np.pi / 20 + 1e-6
     assert tuple(core.env.model.jnt_range[core.env.model.joint("doorjoint").id]) == (-1.4, 0.0)
-    hinge = np.array([-0.085, 0.85])
     angles, success = [], False
     for t in range(300):
-        ee, handle = obs["observation"][0:3], obs["observation"][4:7]
-        radial = handle[:2] - hinge
-        radial /= np.linalg.norm(radial)
-        tangent = np.array([-radial[1], radial[0]])  # closing direction
-        pre = np.r_[handle[:2] - 0.07 * tangent, handle[2]]
-        if t < 60 and np.linalg.norm(ee - pre) > 0.02:
-            target = pre + (np.array([0, 0, 0.08]) if np.linalg.norm((ee - pre)[:2]) > 0.03 else 0)
-        else:
-            target = np.r_[handle[:2] + 0.08 * tangent, handle[2]]
-        a = np.r_[np.clip((target - ee) * 50, -1, 1), -1.0]
-        obs, r, terminated, truncated, info = env.step(a)
+        obs, r, terminated, truncated, info = env.step(door_push_action(obs["observation"], t))
         angles.append(core.door_angle())
         if terminated:
             success = info["is_success"]
@@ -510,19 +514,9 @@ def test_sawyer_door_closed_side_behaviour_is_pinned():
     A change to the door patch moves these numbers."""
     env = E.make_env("SawyerDoor", seed=0)
     obs, _ = env.reset()
-    hinge = np.array([-0.085, 0.85])
     angles, closed_at = [], None
-    for t in range(300):
-        ee, handle = obs["observation"][0:3], obs["observation"][4:7]
-        radial = handle[:2] - hinge
-        radial /= np.linalg.norm(radial)
-        tangent = np.array([-radial[1], radial[0]])  # closing direction
-        pre = np.r_[handle[:2] - 0.07 * tangent, handle[2]]
-        if t < 60 and np.linalg.norm(ee - pre) > 0.02:
-            target = pre + (np.array([0, 0, 0.08]) if np.linalg.norm((ee - pre)[:2]) > 0.03 else 0)
-        else:
-            target = np.r_[handle[:2] + 0.08 * tangent, handle[2]]  # keep pushing after it closes
-        obs, *_ = env.step(np.r_[np.clip((target - ee) * 50, -1, 1), -1.0])
+    for t in range(300):  # the training env never ends the push: it goes on after the door closes
+        obs, *_ = env.step(door_push_action(obs["observation"], t))
         angles.append(env.core.door_angle())
         if closed_at is None and np.linalg.norm(obs["observation"][4:7] - E._DOOR_GOAL_HANDLE) <= 0.02:
             closed_at = t
