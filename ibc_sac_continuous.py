@@ -885,7 +885,8 @@ def train(args: Args, env=None, eval_env=None):
     update_phase_start = None
     losses = {}
     start_time = time.time()
-    eval_csv = open_eval_csv(os.path.join(run_dir, "eval.csv"), "step,wall_seconds,success_rate,return,deployed_policy_metric", resume_step)  # one row per evaluation
+    eval_csv = open_eval_csv(os.path.join(run_dir, "eval.csv"), "step,wall_seconds,success_rate,return,deployed_policy_metric,auxiliary_ratio",
+                             resume_step)  # one row per evaluation
     last_log = (0, start_time)  # (step, time) of the last progress line, for the recent SPS and ETA
 
     obs, _ = env.reset(seed=args.seed)  # s ~ rho_0, once (Algorithm 1, line 2)
@@ -951,7 +952,9 @@ def train(args: Args, env=None, eval_env=None):
         if step > last_eval_step:
             deployed_policy_metric += (1.0 - eval_success) * (step - last_eval_step)
         last_eval_step, eval_success = step, success
-        eval_csv.write(f"{step},{time.time() - start_time:.1f},{success:.6g},{ret:.6g},{deployed_policy_metric:.6g}\n")
+        aux_ratio = float(np.mean(recent_modes)) if recent_modes else 0.0  # over the last 1000 attempts
+        eval_csv.write(f"{step},{time.time() - start_time:.1f},{success:.6g},{ret:.6g},{deployed_policy_metric:.6g},"
+                       f"{aux_ratio:.6g}\n")
         eval_csv.flush()
         writer.add_scalar("eval/success_rate", success, step)
         writer.add_scalar("eval/return", ret, step)

@@ -287,11 +287,14 @@ def plot(runs: list[Run], args: Args) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    # the auxiliary-ratio figure plots the share of auxiliary attempts, every other one eval success
+    metric, label = (("auxiliary_ratio", "auxiliary attempt ratio") if args.figure == "auxiliary-ratio"
+                     else ("success_rate", "eval success rate"))
     env_ids = list(dict.fromkeys(r.env_id for r in runs))
     variants = list(dict.fromkeys(r.variant for r in runs))
     fig, axes = plt.subplots(1, len(env_ids), figsize=(4.2 * len(env_ids), 3.4), squeeze=False)
     table = [f"# {args.figure} ({args.scale} scale)\n",
-             "Eval success rate, mean over seeds [95 % bootstrap CI] (n = seeds with data at that step).\n"]
+             f"{label.capitalize()}, mean over seeds [95 % bootstrap CI] (n = seeds with data at that step).\n"]
     for ax, env_id in zip(axes[0], env_ids):
         budget = next(r.total_timesteps for r in runs if r.env_id == env_id)
         marks = [int(budget * f) for f in (0.25, 0.5, 1.0)]
@@ -300,17 +303,17 @@ def plot(runs: list[Run], args: Args) -> None:
         for variant in variants:
             curves = [read_eval_csv(os.path.join(args.runs_dir, r.name, "eval.csv"))
                       for r in runs if r.env_id == env_id and r.variant == variant]
-            curves = [c for c in curves if c]
+            curves = [c for c in curves if c and metric in c]
             if not curves:
                 continue
             steps = sorted(set.intersection(*(set(c["step"].tolist()) for c in curves)))
-            stats = [bootstrap_ci(np.array([c["success_rate"][c["step"] == s][0] for c in curves])) for s in steps]
+            stats = [bootstrap_ci(np.array([c[metric][c["step"] == s][0] for c in curves])) for s in steps]
             mean, lo, hi = (np.array(x) for x in zip(*stats)) if stats else (np.array([]),) * 3
             line, = ax.plot(steps, mean, label=f"{VARIANT_LABELS[variant]} (n={len(curves)})")
             ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
             cells = []
             for m in marks:
-                vals = np.array([c["success_rate"][c["step"] <= m][-1] for c in curves if c["step"][-1] >= m])
+                vals = np.array([c[metric][c["step"] <= m][-1] for c in curves if c["step"][-1] >= m])
                 if len(vals):
                     mu, l, h = bootstrap_ci(vals)
                     cells.append(f"{mu:.2f} [{l:.2f}, {h:.2f}] (n={len(vals)})")
@@ -321,7 +324,7 @@ def plot(runs: list[Run], args: Args) -> None:
         ax.set_xlabel("environment steps")
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("eval success rate")
+    axes[0][0].set_ylabel(label)
     axes[0][-1].legend(fontsize=7, loc="best")
     fig.tight_layout()
     os.makedirs(args.figures_dir, exist_ok=True)

@@ -84,7 +84,7 @@ def test_capture_video_and_save_model(tmp_path):
     assert len(videos) == 2 and all(os.path.getsize(v) > 1000 for v in videos)
     models = glob.glob(str(tmp_path / "runs" / "*" / "*.cleanrl_model"))
     assert len(models) == 1
-    ckpt = torch.load(models[0], weights_only=False)
+    ckpt = torch.load(models[0], weights_only=True)
     assert set(ckpt) == {"forward", "auxiliary", "args"}
     assert ckpt["args"]["env_id"] == "PointUMaze"
 
