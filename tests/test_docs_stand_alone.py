@@ -9,7 +9,7 @@ from helpers import ROOT
 
 # files of other projects that the text names on purpose (the CleanRL model, package assets)
 EXTERNAL = {"sac_continuous_action.py", "push.xml", "pick_and_place.xml", "MUJOCO_LOG.TXT", "conftest.py",
-            "ablation.md"}  # the last one is written by benchmarks/reproduce.py --plot
+            "ablation.md", "auxiliary-ratio.md"}  # the last one is written by benchmarks/reproduce.py --plot
 
 
 def tracked_files():

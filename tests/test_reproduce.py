@@ -55,6 +55,8 @@ def check_sweep(tmp_path, executor_flags):
     assert (tmp_path / "figures" / "ablation.png").stat().st_size > 10_000
     table = (tmp_path / "figures" / "ablation.md").read_text()
     assert "## PointUMaze" in table and "## TabletopManipulation" in table and "(n=2)" in table
+    reproduce.main(argv + ["--plot", "--figure", "auxiliary-ratio"])  # the same runs, the other metric
+    assert "Auxiliary attempt ratio" in (tmp_path / "figures" / "auxiliary-ratio.md").read_text()
     return argv
 
 
