@@ -836,7 +836,7 @@ def train(args: Args, env=None, eval_env=None):
     in_dim = task.observation_dim + 2 * task.goal_dim
     act_dim = task.action_dim
 
-    # ---- the two agents, each with its own HER buffer -------------------------------------------
+    # ---- Algorithm 1, line 1 (input): the two agents, each with its own HER buffer -------------------------------------------
     modes = ("forward", "auxiliary") if (args.auxiliary and not args.oracle) else ("forward",)
     agents = {m: SACAgent(in_dim, act_dim, args, device) for m in modes}
     buffers = {m: HERReplayBuffer(args.buffer_size, task.observation_dim, task.goal_dim, act_dim,
@@ -889,7 +889,9 @@ def train(args: Args, env=None, eval_env=None):
                              resume_step)  # one row per evaluation
     last_log = (0, start_time)  # (step, time) of the last progress line, for the recent SPS and ETA
 
-    obs, _ = env.reset(seed=args.seed)  # s ~ rho_0, once (Algorithm 1, line 2)
+    # Algorithm 1, line 2: s ~ rho_0 by env.reset(), once; O = {f}.  Line 4 for the first attempt:
+    # its curriculum goal.
+    obs, _ = env.reset(seed=args.seed)
     mode = "forward"
     if not args.oracle:
         obs = env.set_goal(draw_goal(mode, obs), mode)
@@ -983,6 +985,11 @@ def train(args: Args, env=None, eval_env=None):
         previous_handlers = {sig: signal.signal(sig, request_stop) for sig in handled}
     global_step, next_step, last_checkpoint, diverged = resume_step, resume_step, None, None
     try:
+        # Algorithm 1, lines 3 and 5 in one loop over env steps: an attempt (line 5's inner loop)
+        # ends at its goal or its length, then lines 12-17 run and the next attempt starts.  Two
+        # departures from the paper's order: the update (line 9) runs before env.step, on the
+        # transitions stored so far, and transitions enter the buffer (line 8) when their attempt
+        # ends, so that HER can relabel them with the attempt's later states.
         for global_step in range(resume_step, total_timesteps):
             if stop["signal"] is not None:
                 break
@@ -992,7 +999,7 @@ def train(args: Args, env=None, eval_env=None):
                 update_phase_start = (global_step, time.time())
             agent, buffer = agents[mode], buffers[mode]
 
-            # ---- act, then update only the acting agent (one gradient step per env step) ------
+            # ---- line 6: act; line 9: update only the acting agent (one gradient step per env step)
             x = agent_input(obs)
             if global_step < args.random_steps:
                 action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
@@ -1003,19 +1010,20 @@ def train(args: Args, env=None, eval_env=None):
                 check_finite(new_losses, f"{mode} agent's")
                 losses.setdefault(mode, {}).update(new_losses)
 
-            next_obs, reward, terminated, truncated, info = env.step(action)
+            next_obs, reward, terminated, truncated, info = env.step(action)  # line 7: s', r
             for key, value in (("obs", obs["observation"]), ("ag", obs["achieved_goal"]), ("goal", obs["desired_goal"]),
                                ("action", action), ("next_obs", next_obs["observation"]),
                                ("next_ag", next_obs["achieved_goal"])):
                 attempt[key].append(value)
             attempt["states"].append(next_obs["observation"])
-            obs = next_obs
+            obs = next_obs  # line 10: s <- s'
 
             # ---- attempt boundary: success or attempt length (the env never ends one itself) ---
             succeeded = bool(info["is_success"])
             hard_reset = truncated and not args.oracle
             if succeeded or len(attempt["action"]) >= attempt_length or truncated or terminated:
-                buffer.add_attempt(*(np.asarray(attempt[k]) for k in ("obs", "ag", "goal", "action", "next_obs", "next_ag")))
+                buffer.add_attempt(  # line 8, for the whole attempt
+                    *(np.asarray(attempt[k]) for k in ("obs", "ag", "goal", "action", "next_obs", "next_ag")))
                 recent_modes.append(mode == "auxiliary")
                 stats["attempts"].append((mode, succeeded, len(attempt["action"])))
                 if mode == "forward":
@@ -1030,14 +1038,14 @@ def train(args: Args, env=None, eval_env=None):
                     obs, _ = env.reset()
                     mode = "forward"
                 else:
-                    # Algorithm 1, lines 12-14: update T-hat once every N forward attempts
+                    # Algorithm 1, lines 12-14: update T-hat by solving Eq. (hgg) once every N forward attempts
                     if args.curriculum and mode == "forward" and n_forward % args.curriculum_update_frequency == 0:
-                        c = curriculum.update(pool, value_fn)
+                        curriculum_stats = curriculum.update(pool, value_fn)
                         stats["curriculum_updates"] += 1
-                        for key, value in c.items():
+                        for key, value in curriculum_stats.items():
                             writer.add_scalar(f"curriculum/{key}", value, global_step)
                         writer.add_image("curriculum/goals", goals_image(task, curriculum), global_step, dataformats="HWC")
-                    # Algorithm 1, lines 15-17: the switching rule
+                    # Algorithm 1, lines 15-17: the switching rule; then line 4: the next curriculum goal
                     mode = next_mode(mode, succeeded, "auxiliary" in agents, args.always_auxiliary)
                     obs = env.set_goal(draw_goal(mode, obs), mode)
                 attempt = collections.defaultdict(list)
