@@ -225,7 +225,7 @@ def test_signal_saves_the_model_and_closes_the_logs(tmp_path, sig, code):
 def test_deployed_policy_metric_charges_the_previous_evaluation(tmp_path, monkeypatch, module):
     scripted = iter([0.0, 1.0, 0.5, 1.0, 0.25, 0.0])
 
-    def fake_evaluate(agent, env, n, record=False):
+    def fake_evaluate(agent, env, n, record=False, view=None):
         success = next(scripted)
         return (success, -1.0, 1.0, []) if module is ibc_c_learning else (success, -1.0, [])
 
