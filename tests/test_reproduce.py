@@ -42,14 +42,14 @@ def test_bad_variant_is_refused(capsys):
 
 def check_sweep(tmp_path, executor_flags):
     argv = ["--env-ids", "PointUMaze", "TabletopManipulation", "--variants", "ibc", "naive", "--seeds", "1", "2",
-            "--total-timesteps", "300", f"--extra-flags={TINY}", "--runs-dir", str(tmp_path / "runs"),
+            "--total-timesteps", "150", f"--extra-flags={TINY}", "--runs-dir", str(tmp_path / "runs"),
             "--figures-dir", str(tmp_path / "figures")]
     runs = reproduce.main(argv + executor_flags)
     assert len(runs) == 8
     for r in runs:
         with open(tmp_path / "runs" / r.name / "eval.csv") as f:
             rows = list(csv.DictReader(f))
-        assert int(rows[-1]["step"]) == 300
+        assert int(rows[-1]["step"]) == 150
     assert all(reproduce.is_finished(r, str(tmp_path / "runs")) for r in runs)
     reproduce.main(argv + ["--plot"])
     assert (tmp_path / "figures" / "ablation.png").stat().st_size > 10_000

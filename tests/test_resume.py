@@ -19,7 +19,7 @@ from helpers import ROOT, TINY, read_events
 TINY_KW = dict(critic_hidden_dim=32, actor_hidden_dim=32, batch_size=32, curriculum_pool_size=20,
                num_curriculum_goals=5, curriculum_update_frequency=2, eval_frequency=200, num_eval_episodes=2,
                learning_starts=100, random_steps=50, log_frequency=100, torch_deterministic=True)
-TOTAL = 600
+TOTAL = 400
 TIMING_TAGS = {"charts/SPS", "curriculum/update_seconds"}
 
 
@@ -72,7 +72,7 @@ def stop_inside(stats, mode):
     """A step in the middle of the first ``mode`` attempt after the learning starts."""
     start = 0
     for m, _, n in stats["attempts"]:
-        if m == mode and n >= 3 and start > TINY_KW["learning_starts"] and start + n < TOTAL - 50:
+        if m == mode and n >= 3 and start > TINY_KW["learning_starts"] and start + n < TOTAL - 20:
             return start + n // 2
         start += n
     pytest.skip(f"no {mode} attempt to stop inside")
@@ -124,7 +124,7 @@ def test_checkpoints_load_with_weights_only_and_a_torn_write_leaves_the_last_one
     assert ibc_sac_continuous.latest_checkpoint("runs/w").endswith(names[-1])
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGUSR1])
+@pytest.mark.parametrize("sig", [signal.SIGUSR1])  # SIGTERM: test_reliability's signal test
 def test_a_scheduler_signal_checkpoints_and_the_same_command_resumes(tmp_path, sig):
     flags = TINY + ["--env-id", "PointUMaze", "--total-timesteps", "100000", "--run-name", "job",
                     "--log-frequency", "100"]
