@@ -20,6 +20,7 @@ CURRICULUM_TAGS = {"curriculum/cost", "curriculum/forward_distance", "curriculum
                    "curriculum/update_seconds"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("curriculum", [False, True])
 @pytest.mark.parametrize("env_id", E.ALL_ENV_IDS)
 def test_smoke_every_env(tmp_path, env_id, curriculum):
@@ -47,6 +48,7 @@ def test_smoke_every_env(tmp_path, env_id, curriculum):
         (["--w-clipping", "0"], "--w-clipping must be positive"),
     ],
 )
+@pytest.mark.slow
 def test_bad_flags(tmp_path, extra, message):
     res = run_script(SCRIPT, extra, cwd=tmp_path, timeout=60)
     assert res.returncode == 2 and message in res.stderr
@@ -175,6 +177,7 @@ def test_classifier_many_actions_matches_per_action_calls():
     torch.testing.assert_close(clf.forward_many_actions(x, acts), torch.stack([clf(x, acts[m]) for m in range(4)], 1))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ["FetchReach", "TabletopManipulation"])
 def test_smoke_task_goal_space(tmp_path, env_id):
     res = run_script(SCRIPT, SHORT + ["--env-id", env_id, "--goal-space", "task", "--curriculum"], cwd=tmp_path)

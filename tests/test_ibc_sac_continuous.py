@@ -46,6 +46,7 @@ def check_run(tmp_path, extra, curriculum=True, auxiliary=True):
     return res, scalars
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", E.ALL_ENV_IDS)
 def test_smoke_every_env(tmp_path, env_id):
     # an auxiliary buffer fills only once its first attempt ends: with 200-step door attempts
@@ -63,18 +64,21 @@ def test_smoke_every_env(tmp_path, env_id):
         (["--bf16", "--matching-method", "mcmf", "--value-scaling", "paper"], True, "updated"),
     ],
 )
+@pytest.mark.slow
 def test_smoke_variants(tmp_path, extra, curriculum, auxiliary):
     # the oracle is episodic: it never updates the curriculum
     check_run(tmp_path, ["--env-id", "TabletopManipulation"] + extra,
               curriculum=curriculum and "--oracle" not in extra, auxiliary=auxiliary)
 
 
+@pytest.mark.slow
 def test_always_auxiliary_alternates(tmp_path):
     _, scalars = check_run(tmp_path, ["--env-id", "PointUMaze", "--always-auxiliary"])
     ratios = [v for _, v in scalars["charts/auxiliary_episode_ratio"]]
     assert all(abs(r - 0.5) < 0.2 for r in ratios)
 
 
+@pytest.mark.slow
 def test_capture_video_and_save_model(tmp_path):
     flags = TINY + ["--env-id", "PointUMaze", "--capture-video", "--save-model",
                     "--total-timesteps", "300", "--eval-frequency", "300"]  # later flags win
@@ -101,6 +105,7 @@ def test_capture_video_and_save_model(tmp_path):
         (["--gamma", "1.5"], "--gamma must be in (0, 1)"),
     ],
 )
+@pytest.mark.slow
 def test_bad_flags_exit_2_with_a_clear_line(tmp_path, extra, message):
     res = run_script(SCRIPT, extra, cwd=tmp_path, timeout=60)
     assert res.returncode == 2
@@ -108,6 +113,7 @@ def test_bad_flags_exit_2_with_a_clear_line(tmp_path, extra, message):
     assert not (tmp_path / "runs").exists(), "no work before the check"
 
 
+@pytest.mark.slow
 def test_help_documents_every_flag(tmp_path):
     res = run_script(SCRIPT, ["--help"], cwd=tmp_path, timeout=60)
     assert res.returncode == 0

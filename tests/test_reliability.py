@@ -71,6 +71,7 @@ def test_accepted_actions_keep_the_state_finite_and_continuous(env_id):
 # ---------------------------------------------------------------------------------------------
 # divergence
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_diverged_run_stops_and_never_reports_success(tmp_path):
     """An absurd learning rate on the door (whose default MuJoCo pose would count as success)."""
     flags = TINY + ["--env-id", "SawyerDoor", "--no-curriculum", "--learning-rate", "1e30", "--save-model"]
@@ -127,6 +128,7 @@ def test_bad_flag_is_refused_before_anything_is_written(tmp_path, monkeypatch, c
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_bad_flag_on_the_command_line_is_one_line_and_exit_2(tmp_path, script):
     res = run_script(script, ["--env-id", "FetchReach", "--learning-rate", "nan", "--seed", "-1"], cwd=tmp_path,
@@ -180,6 +182,7 @@ def test_an_existing_run_directory_is_never_mixed_into(tmp_path, monkeypatch, ca
 # ---------------------------------------------------------------------------------------------
 # videos change no number
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_capture_video_changes_no_logged_number(tmp_path):
     flags = TINY + ["--env-id", "PointUMaze", "--total-timesteps", "400", "--no-curriculum"]
     rows = []
@@ -195,6 +198,7 @@ def test_capture_video_changes_no_logged_number(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # interrupts: SIGINT and SIGTERM save what there is and close the logs
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_saves_the_model_and_closes_the_logs(tmp_path, sig, code):
     flags = TINY + ["--env-id", "PointUMaze", "--total-timesteps", "1000000", "--save-model", "--run-name", "sig",

@@ -60,6 +60,7 @@ def check_sweep(tmp_path, executor_flags):
     return argv
 
 
+@pytest.mark.slow
 def test_local_sweep_end_to_end_and_a_rerun_skips_finished_runs(tmp_path, capsys):
     argv = check_sweep(tmp_path, ["--workers", "2"])
     capsys.readouterr()
@@ -67,6 +68,7 @@ def test_local_sweep_end_to_end_and_a_rerun_skips_finished_runs(tmp_path, capsys
     assert "8 runs, 8 already finished, 0 to run" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_submitit_sweep_with_its_local_executor(tmp_path):
     pytest.importorskip("submitit")
     check_sweep(tmp_path, ["--executor", "slurm", "--slurm-cluster", "local", "--timeout-min", "10"])

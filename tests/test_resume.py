@@ -82,6 +82,7 @@ CASES = [(ibc_sac_continuous, "FetchReach", "auxiliary"), (ibc_sac_continuous, "
          (ibc_c_learning, "PointUMaze", "auxiliary"), (ibc_c_learning, "TabletopManipulation", "forward")]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module, env_id, mode", CASES, ids=[f"{m.__name__}-{e}-{k}" for m, e, k in CASES])
 def test_resume_is_bit_identical(tmp_path, monkeypatch, module, env_id, mode):
     monkeypatch.chdir(tmp_path)
@@ -124,6 +125,7 @@ def test_checkpoints_load_with_weights_only_and_a_torn_write_leaves_the_last_one
     assert ibc_sac_continuous.latest_checkpoint("runs/w").endswith(names[-1])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGUSR1])  # SIGTERM: test_reliability's signal test
 def test_a_scheduler_signal_checkpoints_and_the_same_command_resumes(tmp_path, sig):
     flags = TINY + ["--env-id", "PointUMaze", "--total-timesteps", "100000", "--run-name", "job",
