@@ -123,11 +123,11 @@ class Args:
     """L of Eq. (hgg_cost): the Lipschitz constant dividing the value bias"""
     curriculum_value_samples: int = 10
     """actions sampled per pool state to estimate the value proxy in the cost"""
-    value_scaling: Literal["released", "paper"] = "released"
-    """'released': -V*(1-gamma)*max_dis/L (normalised, as the released IBC code); 'paper': -V/L literally"""
+    value_scaling: Literal["normalized", "raw"] = "normalized"
+    """'normalized': -V*(1-gamma)*max_goal_distance/L (normalised, as the released IBC code); 'raw': -V/L literally"""
     matching_method: Literal["scipy", "mcmf"] = "scipy"
     """solver of Eq. (hgg): scipy's linear_sum_assignment (fast) or our min-cost max-flow (same optimum)"""
-    goal_redraws: int = 2
+    goal_draws: int = 2
     """draws of a curriculum goal that is already satisfied at the current state before giving up"""
 
     # ---- variants ------------------------------------------------------------------------------
@@ -209,7 +209,7 @@ def check_args(args: Args) -> list:
     for name in positive:
         if getattr(args, name) <= 0:
             errors.append(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
-    for name in ["random_steps", "learning_starts", "goal_redraws"]:
+    for name in ["random_steps", "learning_starts", "goal_draws"]:
         if getattr(args, name) < 0:
             errors.append(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
     if args.total_timesteps is not None and args.total_timesteps <= 0:
@@ -636,24 +636,24 @@ def curriculum_cost(task, states, mask, values, target_inits, target_goals, c, v
 class BidirectionalCurriculum:
     """K forward goals and K auxiliary goals, re-chosen by the matching of Eq. (hgg)."""
 
-    def __init__(self, task, args: Args, initial_observations, target_goals, max_dis, rng):
+    def __init__(self, task, args: Args, initial_observations, target_goals, max_goal_distance, rng):
         self.task, self.args, self.rng = task, args, rng
         # T*: rho_0,tar = rho_0 observations + noise (redrawn per update for the EARL tasks), rho_tar
         self.initial_observations = initial_observations
         self.target_inits = task.noisy_initial_states(initial_observations, rng)
         self.target_goals = target_goals
-        self.max_dis = max_dis
+        self.max_goal_distance = max_goal_distance
         # Before the first update the goals sit near rho_0 (easy goals, as the released code):
         # phi(s0) + N(0, delta^2) on the used goal dims.
         self.forward_goals = self._jitter(task.phi_f_of(self.target_inits), "forward")
         self.auxiliary_goals = self._jitter(task.phi_a_of(self.target_inits), "auxiliary")
-        # The released code scales the value bias by (1 - gamma) * max_dis / L, i.e. it applies
-        # the paper's -V/L to the *normalised* value (1 - gamma) V in [-1, 0] and distance d / max_dis,
+        # The released code scales the value bias by (1 - gamma) * max_goal_distance / L, i.e. it applies
+        # the paper's -V/L to the *normalised* value (1 - gamma) V in [-1, 0] and distance d / max_goal_distance,
         # the units in which L = 5 (Table 2) is meaningful.  The literal paper form is -V/L with V in
         # [-100, 0], which with L = 5 lets the value term (up to 20) swamp distances of ~0.3 m.
-        # We use the released scaling by default; --value-scaling paper gives the literal one.
-        if args.value_scaling == "released":
-            self.value_scale = (1.0 - args.gamma) * max_dis / args.lipschitz_l
+        # We use the normalised scaling by default; --value-scaling raw gives the literal one.
+        if args.value_scaling == "normalized":
+            self.value_scale = (1.0 - args.gamma) * max_goal_distance / args.lipschitz_l
         else:
             self.value_scale = 1.0 / args.lipschitz_l
         self.last_choice = None  # (trajectory index, t*) per target, for inspection and tests
@@ -667,8 +667,8 @@ class BidirectionalCurriculum:
 
     def update(self, pool: TrajectoryPool, value_fn) -> dict:
         """Re-choose the K forward and K auxiliary goals.  Returns what the scripts log:
-        the matching's total cost, ``forward_distance`` = mean_j ||g_f,j - g*_j|| / max_dis and
-        ``auxiliary_distance`` = mean_j ||g_a,j - phi_a(s0*_j)|| / max_dis (the average normalised
+        the matching's total cost, ``forward_distance`` = mean_j ||g_f,j - g*_j|| / max_goal_distance and
+        ``auxiliary_distance`` = mean_j ||g_a,j - phi_a(s0*_j)|| / max_goal_distance (the average normalised
         distance of the curriculum goals to their assigned targets, Fig. curriculum-visualize),
         and the update's wall time."""
         t0 = time.perf_counter()
@@ -706,9 +706,9 @@ class BidirectionalCurriculum:
         self.last_choice = (chosen, t_chosen)
         return {
             "cost": matching_cost(cost[row_traj], rows),
-            "forward_distance": float(np.mean(task.goal_distance(self.forward_goals, self.target_goals)) / self.max_dis),
+            "forward_distance": float(np.mean(task.goal_distance(self.forward_goals, self.target_goals)) / self.max_goal_distance),
             "auxiliary_distance": float(np.mean(task.goal_distance(
-                self.auxiliary_goals, task.phi_a_of(self.target_inits))) / self.max_dis),
+                self.auxiliary_goals, task.phi_a_of(self.target_inits))) / self.max_goal_distance),
             "update_seconds": time.perf_counter() - t0,
             "valued_fraction": n_valued / float(mask.sum()),  # of the pool states, those the value pass ran on
         }
@@ -874,8 +874,8 @@ def train(args: Args, env=None, eval_env=None):
     else:
         target_goals = task.target_goal_set(args.seed)
         target_goals = target_goals[np.arange(k) % len(target_goals)]
-    max_dis = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], target_goals[None]).max())
-    curriculum = BidirectionalCurriculum(task, args, init_obs, target_goals, max_dis, rng)
+    max_goal_distance = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], target_goals[None]).max())
+    curriculum = BidirectionalCurriculum(task, args, init_obs, target_goals, max_goal_distance, rng)
     pool = TrajectoryPool(args.curriculum_pool_size, task)
     view = goal_space_view(task, args.goal_space, init_obs[0])
     value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma,
@@ -884,9 +884,9 @@ def train(args: Args, env=None, eval_env=None):
     def draw_goal(mode, obs):
         """A goal for the next attempt, redrawn while it is already satisfied at the current state
         (a goal reached before the attempt starts teaches nothing): forward goals fall back to the task's own goal after
-        ``goal_redraws`` satisfied draws, auxiliary goals keep the last draw."""
+        ``goal_draws`` satisfied draws, auxiliary goals keep the last draw."""
         achieved = task.phi(obs["observation"], mode)
-        for _ in range(max(1, args.goal_redraws)):
+        for _ in range(max(1, args.goal_draws)):
             if mode == "forward":
                 goal = curriculum.sample(mode) if args.curriculum else env.sample_task_goal()
             else:

@@ -70,7 +70,7 @@ def bench(env_id, samples, bf16, repeats, size, distinct, full=False):
     k = args.num_curriculum_goals
     init_obs, goals = E.sample_initial_observations(env_id, k, seed=args.seed + 30_000)
     tg = goals if task.target_goals is None else task.target_goal_set(args.seed)[np.arange(k) % len(task.target_goals)]
-    max_dis = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], tg[None]).max())
+    max_goal_distance = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], tg[None]).max())
     agent = S.SACAgent(task.observation_dim + 2 * task.goal_dim, task.action_dim, args, torch.device("cpu"))
     value_fn = S.make_value_fn(agent, task, samples, args.gamma)
     timed = []
@@ -86,7 +86,7 @@ def bench(env_id, samples, bf16, repeats, size, distinct, full=False):
     if full:
         S.pool_values = full_pass
     for _ in range(repeats):
-        cur = S.BidirectionalCurriculum(task, args, init_obs, tg, max_dis, np.random.default_rng(1))
+        cur = S.BidirectionalCurriculum(task, args, init_obs, tg, max_goal_distance, np.random.default_rng(1))
         out = cur.update(pool, timed_value_fn)
         totals.append(out["update_seconds"])
         fractions.append(out["valued_fraction"])

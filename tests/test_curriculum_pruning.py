@@ -37,7 +37,7 @@ def pool_with_repeats(task, rng, n=60, length=30):
 
 
 @pytest.mark.parametrize("module", [ibc_sac_continuous, ibc_c_learning])
-@pytest.mark.parametrize("scaling", ["released", "paper"])
+@pytest.mark.parametrize("scaling", ["normalized", "raw"])
 def test_pruned_value_pass_gives_the_same_matching(module, scaling, monkeypatch):
     task = envs_reset_free.TASKS["PointUMaze"]
     k = 10

@@ -61,7 +61,7 @@ def test_smoke_every_env(tmp_path, env_id):
         (["--no-curriculum", "--no-auxiliary"], False, False),
         (["--always-auxiliary"], True, "updated"),
         (["--oracle"], True, False),
-        (["--bf16", "--matching-method", "mcmf", "--value-scaling", "paper"], True, "updated"),
+        (["--bf16", "--matching-method", "mcmf", "--value-scaling", "raw"], True, "updated"),
     ],
 )
 @pytest.mark.slow
