@@ -57,6 +57,7 @@ class Task:
     """Every per-environment fact the IBC scripts use.  One frozen instance per env id."""
 
     env_id: str
+    core: Callable  # render_mode -> the task's physics "core" (see ResetFreeGoalEnv)
     observation_dim: int
     action_dim: int
     phi_f: tuple  # indices into the observation: the forward (object-centric) goal map
@@ -95,6 +96,7 @@ class Task:
     plot_dims_f: tuple = (0, 1)  # 2-D projection of forward goals for the curriculum figure
     plot_dims_a: tuple = (0, 1)  # ... of auxiliary goals
     description: str = ""
+    in_paper: bool = True  # one of the paper's six tasks (SawyerDoorVel is an observation variant)
     _phi_f_idx: np.ndarray = field(init=False, repr=False, compare=False)
     _phi_a_idx: np.ndarray = field(init=False, repr=False, compare=False)
 
@@ -362,7 +364,7 @@ class ResetFreeGoalEnv(gym.Env):
 def make_env(env_id: str, seed: int = 0, render_mode=None, hard_reset_horizon: Optional[int] = None):
     """The reset-free training env of ``env_id`` (see the module docstring)."""
     task = get_task(env_id)
-    env = ResetFreeGoalEnv(task, _CORES[env_id](render_mode), episodic=False, seed=seed, render_mode=render_mode)
+    env = ResetFreeGoalEnv(task, task.core(render_mode), episodic=False, seed=seed, render_mode=render_mode)
     if hard_reset_horizon is not None:
         if hard_reset_horizon <= 0:
             raise ValueError(f"hard_reset_horizon must be positive, got {hard_reset_horizon}")
@@ -373,7 +375,7 @@ def make_env(env_id: str, seed: int = 0, render_mode=None, hard_reset_horizon: O
 def make_eval_env(env_id: str, seed: int = 0, render_mode=None):
     """The episodic evaluation env of ``env_id``: s0 ~ rho_0, g = g_eval, ends on success."""
     task = get_task(env_id)
-    return ResetFreeGoalEnv(task, _CORES[env_id](render_mode), episodic=True, seed=seed, render_mode=render_mode)
+    return ResetFreeGoalEnv(task, task.core(render_mode), episodic=True, seed=seed, render_mode=render_mode)
 
 
 def sample_initial_observations(env_id: str, num: int, seed: int = 0):
@@ -1073,19 +1075,21 @@ _fetch_block_common = dict(
 
 TASKS = {
     "FetchPush": Task(
-        env_id="FetchPush", **_fetch_block_common,
+        env_id="FetchPush", core=_fetch_push_core, **_fetch_block_common,
         init_target_clip=_FETCH_INIT_CLIP + (((5,), 0.42, 0.43),),
         goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 0.43)}),
         description="push the block to a goal on the table; the block lives in a +-0.15 m box",
     ),
     "FetchPickAndPlace": Task(
-        env_id="FetchPickAndPlace", **_fetch_block_common,
+        env_id="FetchPickAndPlace", core=_fetch_pnp_core, **_fetch_block_common,
         init_target_clip=_FETCH_INIT_CLIP + (((5,), 0.42, 1.0),),
+        # the goal box borrows Push's x/y numbers (the authors' clips); Pick&Place's own block box
+        # is 6 mm off in x (_FETCH_BLOCK_CENTRE) -- kept as released
         goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 1.0)}),
         description="move the block to a goal on the table or in the air (half the goals)",
     ),
     "FetchReach": Task(
-        env_id="FetchReach", observation_dim=10, action_dim=4, phi_f=(0, 1, 2), phi_a=(0, 1, 2),
+        env_id="FetchReach", core=_fetch_reach_core, observation_dim=10, action_dim=4, phi_f=(0, 1, 2), phi_a=(0, 1, 2),
         threshold_f=0.05, threshold_a=0.05, attempt_length=50, hard_reset_horizon=100_000,
         eval_horizon=50, total_timesteps=1_000_000, cpu_total_timesteps=20_000, num_targets=50, target_goals=None,
         redraw_targets_each_update=False, init_target_noise=0.05, init_target_clip=(((2,), 0.42, 1.0),),
@@ -1095,7 +1099,7 @@ TASKS = {
         description="move the gripper to a goal; phi_f = phi_a = gripper position",
     ),
     "PointUMaze": Task(
-        env_id="PointUMaze", observation_dim=6, action_dim=2, phi_f=(0, 1), phi_a=(0, 1),
+        env_id="PointUMaze", core=PointUMazeCore, observation_dim=6, action_dim=2, phi_f=(0, 1), phi_a=(0, 1),
         threshold_f=0.6, threshold_a=0.6, attempt_length=100, hard_reset_horizon=200_000,
         eval_horizon=100, total_timesteps=1_000_000, cpu_total_timesteps=100_000, num_targets=50,
         target_goals=tuple(map(tuple, _UMAZE_WAYPOINTS)), target_goal_jitter=0.1, train_on_target_goals=True,
@@ -1105,7 +1109,7 @@ TASKS = {
         description="walk the point from (0, 0) around the U to (0, 8)",
     ),
     "TabletopManipulation": Task(
-        env_id="TabletopManipulation", observation_dim=6, action_dim=3, phi_f=(0, 1, 2, 3), phi_a=(0, 1),
+        env_id="TabletopManipulation", core=TabletopCore, observation_dim=6, action_dim=3, phi_f=(0, 1, 2, 3), phi_a=(0, 1),
         threshold_f=0.2, threshold_a=0.2, attempt_length=100, hard_reset_horizon=200_000,
         eval_horizon=200, total_timesteps=2_000_000, cpu_total_timesteps=200_000, num_targets=5,
         # T* = [the initial state, the 4 eval goals]: returning the mug to its start is a target too
@@ -1132,21 +1136,12 @@ _door_common = dict(
     goal_clip_f=_clip(3, {2: (0.1, 0.11)}), goal_clip_a=_clip(3), pool_min_displacement=0.01,
     goal_state_fn=_door_goal_state,
 )
-TASKS["SawyerDoor"] = Task(env_id="SawyerDoor", observation_dim=7, **_door_common,
+TASKS["SawyerDoor"] = Task(env_id="SawyerDoor", core=SawyerDoorCore, observation_dim=7, **_door_common,
                            description="close the door (handle within 2 cm of its closed position)")
-TASKS["SawyerDoorVel"] = Task(env_id="SawyerDoorVel", observation_dim=10, **_door_common,
+TASKS["SawyerDoorVel"] = Task(env_id="SawyerDoorVel", core=lambda render_mode=None: SawyerDoorCore(render_mode, velocity=True),
+                              observation_dim=10, **_door_common, in_paper=False,
                               description="SawyerDoor with the handle velocity in the observation (paper App. B.1)")
 
-# The six environments of the paper; SawyerDoorVel is the velocity-augmented observation variant.
-ENV_IDS = ("FetchPush", "FetchPickAndPlace", "FetchReach", "PointUMaze", "TabletopManipulation", "SawyerDoor")
-ALL_ENV_IDS = ENV_IDS + ("SawyerDoorVel",)
-
-_CORES = {
-    "FetchPush": _fetch_push_core,
-    "FetchPickAndPlace": _fetch_pnp_core,
-    "FetchReach": _fetch_reach_core,
-    "PointUMaze": PointUMazeCore,
-    "TabletopManipulation": TabletopCore,
-    "SawyerDoor": SawyerDoorCore,
-    "SawyerDoorVel": lambda render_mode=None: SawyerDoorCore(render_mode, velocity=True),
-}
+# Derived from the table: adding an env is one Task entry plus its core.
+ENV_IDS = tuple(env_id for env_id, task in TASKS.items() if task.in_paper)  # the paper's six tasks
+ALL_ENV_IDS = tuple(TASKS)
