@@ -565,7 +565,8 @@ class TrajectoryPool:
 
 
 def goal_distances(task, states, target_goals):
-    """d(phi_f(s_t^i), g*_j) for every pool state and target: (N, T, K)."""
+    """The distance d(., .) of Eq. (lipschitz) on goals, Euclidean in the forward goal space:
+    d(phi_f(s_t^i), g*_j) for every pool state and target, (N, T, K)."""
     return np.linalg.norm(task.phi_f_of(states)[:, :, None, :] - target_goals[None, None], axis=-1)
 
 
@@ -613,19 +614,34 @@ def pool_values(task, states, mask, value_fn, dist, value_scale, v_min):
     return values, int((~np.isnan(group_value)).sum())
 
 
+def value_bias_scale(value_scaling, gamma, lipschitz_l, max_goal_distance):
+    """The factor in front of V in Eq. (hgg_cost), where the paper writes 1/L (L from Eq.
+    (lipschitz), which turns Eq. (value_ftn) into the surrogate Eq. (surrogate)).
+
+    'normalized' (default, as the released code): (1 - gamma) * max_goal_distance / L, i.e. the
+    paper's V/L applied to the value normalised to [-1, 0] ((1 - gamma) V) and to distances
+    normalised by the largest rho_0-to-target distance: the units in which L = 5 (Table 2) is
+    meaningful.  'raw': 1/L literally, with V in [-1/(1-gamma), 0] -- with L = 5 the value term
+    (up to 20) then swamps goal distances of ~0.3 m."""
+    if value_scaling == "normalized":
+        return (1.0 - gamma) * max_goal_distance / lipschitz_l
+    return 1.0 / lipschitz_l
+
+
 def curriculum_cost(task, states, mask, values, target_inits, target_goals, c, value_scale, dist=None):
     """The cost of Eq. (hgg_cost) for every (trajectory i, target j):
 
-        w_ij = c * ||phi_a(s0*_j) - phi_a(s_0^i)|| + min_t ( ||phi_f(s_g*_j) - phi_f(s_t^i)|| - value_scale * V_it )
+        w_ij = c * ||phi_a(s0*_j) - phi_a(s_0^i)|| + min_t ( d(phi_f(s_t^i), g*_j) - value_scale * V_it )
 
-    states (N, T, obs_dim) padded trajectories with validity mask (N, T); values (N, T) =
-    V^{pi_f}(s_0^i, phi_f(s_t^i)).  Returns the cost (N, K) and the minimising t* (N, K)."""
+    with value_scale from ``value_bias_scale`` (the paper's 1/L) and V_it = V^{pi_f}(s_0^i,
+    phi_f(s_t^i)) of Eq. (value_ftn).  states (N, T, obs_dim) are padded trajectories with a
+    validity mask (N, T); values (N, T).  Returns the cost (N, K) and the minimising t* (N, K)."""
     if dist is None:
         dist = goal_distances(task, states, target_goals)  # (N, T, K)
-    res = dist - value_scale * values[:, :, None]
-    res[~mask] = np.inf
-    t_star = res.argmin(axis=1)  # (N, K)
-    forward_term = np.take_along_axis(res, t_star[:, None, :], axis=1)[:, 0, :]
+    term = dist - value_scale * values[:, :, None]
+    term[~mask] = np.inf
+    t_star = term.argmin(axis=1)  # (N, K)
+    forward_term = np.take_along_axis(term, t_star[:, None, :], axis=1)[:, 0, :]
     init_term = np.linalg.norm(task.phi_a_of(states[:, 0])[:, None, :] - task.phi_a_of(target_inits)[None], axis=-1)
     return c * init_term + forward_term, t_star
 
@@ -644,15 +660,7 @@ class BidirectionalCurriculum:
         # phi(s0) + N(0, delta^2) on the used goal dims.
         self.forward_goals = self._jitter(task.phi_f_of(self.target_inits), "forward")
         self.auxiliary_goals = self._jitter(task.phi_a_of(self.target_inits), "auxiliary")
-        # The released code scales the value bias by (1 - gamma) * max_goal_distance / L, i.e. it applies
-        # the paper's -V/L to the *normalised* value (1 - gamma) V in [-1, 0] and distance d / max_goal_distance,
-        # the units in which L = 5 (Table 2) is meaningful.  The literal paper form is -V/L with V in
-        # [-100, 0], which with L = 5 lets the value term (up to 20) swamp distances of ~0.3 m.
-        # We use the normalised scaling by default; --value-scaling raw gives the literal one.
-        if args.value_scaling == "normalized":
-            self.value_scale = (1.0 - args.gamma) * max_goal_distance / args.lipschitz_l
-        else:
-            self.value_scale = 1.0 / args.lipschitz_l
+        self.value_scale = value_bias_scale(args.value_scaling, args.gamma, args.lipschitz_l, max_goal_distance)
         self.last_choice = None  # (trajectory index, t*) per target, for inspection and tests
 
     def _jitter(self, goals, mode):
@@ -716,8 +724,8 @@ class BidirectionalCurriculum:
 
 
 def make_value_fn(agent: SACAgent, task, num_samples, gamma, chunk=512):
-    """V^{pi_f}(s_0, phi_f(s_t)) ~ mean over sampled a ~ pi_f of min(Q1, Q2), clipped to
-    [-1/(1-gamma), 0] -- for all valid (i, t) at once, in large chunks."""
+    """V^{pi_f}(s_0, g) of Eq. (value_ftn) at g = phi_f(s_t): the mean over sampled a ~ pi_f of
+    min(Q1, Q2), clipped to [-1/(1-gamma), 0] -- for all selected (i, t) at once, in large chunks."""
 
     @torch.no_grad()
     def value_fn(s0, states, mask):
