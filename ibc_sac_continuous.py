@@ -142,118 +142,6 @@ class Args:
     """episodic SAC+HER: a true reset and an evaluation goal before every attempt (the paper's oracle RL)"""
 
 
-CURRICULUM_FLAGS = ("curriculum_pool_size", "num_curriculum_goals", "curriculum_update_frequency", "curriculum_c",
-                    "lipschitz_l", "curriculum_value_samples", "value_scaling", "matching_method", "goal_draws")
-
-
-def available_memory_bytes() -> int:
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return 2**62
-
-
-def check_memory(args: Args) -> list:
-    """Refuse sizes whose buffers would not fit in memory (they are filled lazily, so numpy would
-    only fail hours in) or whose curriculum cost tensor (pool x attempt length x K) would not."""
-    task = envs_reset_free.get_task(args.env_id)
-    agents = 1 if (args.oracle or not args.auxiliary) else 2
-    buffers = agents * args.buffer_size * REPLAY_BUFFER.bytes_per_transition(task)
-    curriculum = 0 if not args.curriculum else 4 * 8 * args.curriculum_pool_size * (task.attempt_length + 1) * (
-        args.num_curriculum_goals + task.observation_dim)
-    available = available_memory_bytes()
-    errors = []
-    if buffers > available:
-        errors.append(f"--buffer-size {args.buffer_size} needs {buffers / 2**30:.1f} GiB for {agents} replay buffer(s), "
-                      f"more than the {available / 2**30:.1f} GiB available")
-    if curriculum > available:
-        errors.append(f"--curriculum-pool-size {args.curriculum_pool_size} with --num-curriculum-goals "
-                      f"{args.num_curriculum_goals} needs {curriculum / 2**30:.1f} GiB per curriculum update, "
-                      f"more than the {available / 2**30:.1f} GiB available")
-    return errors
-
-
-def parse_step_counts(argv: list) -> list:
-    """Accept integer-valued scientific notation for integer flags: --total-timesteps 2e6."""
-    int_flags = {f"--{f.name.replace('_', '-')}" for f in fields(Args) if f.type in (int, Optional[int], "int")}
-    out, expect = [], False
-    for token in argv:
-        name, eq, value = token.partition("=")
-        if expect or (eq and name in int_flags):
-            text = token if expect else value
-            try:
-                number = float(text)
-                if "e" in text.lower() and number.is_integer():
-                    text = str(int(number))
-            except ValueError:
-                pass
-            token = text if expect else f"{name}={text}"
-        expect = (not eq) and token in int_flags
-        out.append(token)
-    return out
-
-
-def check_args(args: Args) -> list:
-    """Every invalid flag value or contradictory variant, as one message each."""
-    errors = []
-    for f in fields(args):
-        value = getattr(args, f.name)
-        if isinstance(value, float) and not math.isfinite(value):
-            errors.append(f"--{f.name.replace('_', '-')} must be finite, got {value}")
-    if not 0 <= args.seed < 2**32:
-        errors.append(f"--seed must be in [0, 2**32 - 1] (numpy's seed range), got {args.seed}")
-    for flag, name in (("--exp-name", args.exp_name), ("--run-name", args.run_name)):
-        if name is not None and (not name or "/" in name or os.sep in name or ".." in name):
-            errors.append(f"{flag} {name!r} must be a plain name: no path separators and no '..'")
-    if args.run_name and os.path.exists(os.path.join("runs", args.run_name)):
-        errors += check_resume(args)
-    positive = ["eval_frequency", "num_eval_episodes", "log_frequency", "critic_hidden_dim", "critic_hidden_depth",
-                "critic_target_update_frequency", "actor_hidden_dim", "actor_hidden_depth", "actor_update_frequency",
-                "trunk_dim", "batch_size", "buffer_size", "curriculum_pool_size", "num_curriculum_goals",
-                "curriculum_update_frequency", "curriculum_value_samples"]
-    if args.checkpoint_frequency < 0:
-        errors.append(f"--checkpoint-frequency must be >= 0, got {args.checkpoint_frequency}")
-    for name in positive:
-        if getattr(args, name) <= 0:
-            errors.append(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
-    for name in ["random_steps", "learning_starts", "her_future_k", "goal_draws"]:
-        if getattr(args, name) < 0:
-            errors.append(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
-    if args.total_timesteps is not None and args.total_timesteps <= 0:
-        errors.append(f"--total-timesteps must be positive, got {args.total_timesteps}")
-    total = args.total_timesteps or envs_reset_free.get_task(args.env_id).total_timesteps
-    if total <= args.learning_starts:
-        errors.append(f"--total-timesteps {total} is not above --learning-starts {args.learning_starts}: "
-                      "no gradient step would ever run")
-    errors += check_memory(args)
-    if args.batch_size > args.buffer_size:
-        errors.append(f"--batch-size {args.batch_size} is larger than --buffer-size {args.buffer_size}")
-    if not 0.0 < args.gamma < 1.0:
-        errors.append(f"--gamma must be in (0, 1), got {args.gamma}")
-    if not 0.0 < args.critic_target_tau <= 1.0:
-        errors.append(f"--critic-target-tau must be in (0, 1], got {args.critic_target_tau}")
-    for name in ["learning_rate", "init_temperature", "lipschitz_l"]:
-        if getattr(args, name) <= 0:
-            errors.append(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
-    if args.min_temperature <= 0 or args.min_temperature > args.init_temperature:
-        errors.append(f"--min-temperature must be in (0, --init-temperature], got {args.min_temperature}")
-    if args.temperature_lr < 0 or args.curriculum_c < 0:
-        errors.append("--temperature-lr and --curriculum-c must be >= 0")
-    if args.curriculum and args.num_curriculum_goals > args.curriculum_pool_size:
-        errors.append(f"--num-curriculum-goals {args.num_curriculum_goals} exceeds --curriculum-pool-size "
-                      f"{args.curriculum_pool_size}: the matching needs at least K candidate trajectories")
-    if args.always_auxiliary and not args.auxiliary:
-        errors.append("--always-auxiliary contradicts --no-auxiliary")
-    if args.oracle:
-        defaults = Args()
-        changed = [f"--{n.replace('_', '-')}" for n in CURRICULUM_FLAGS if getattr(args, n) != getattr(defaults, n)]
-        if changed:
-            errors.append(f"--oracle trains on the evaluation goals without a curriculum: it takes no {', '.join(changed)}")
-    if args.oracle and (args.always_auxiliary or not args.auxiliary):
-        errors.append("--oracle is episodic single-agent SAC+HER: it takes neither --always-auxiliary nor --no-auxiliary")
-    return errors
-
-
 # =============================================================================================
 # Networks (paper Table 2): LayerNorm+tanh trunk, 3x512 ReLU MLPs, orthogonal init
 # =============================================================================================
@@ -1238,6 +1126,121 @@ def default_run_name(args: Args) -> str:
 def format_duration(seconds: float) -> str:
     seconds = int(seconds)
     return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
+
+
+# =============================================================================================
+# Flag checks (bookkeeping: skip on a first read)
+# =============================================================================================
+CURRICULUM_FLAGS = ("curriculum_pool_size", "num_curriculum_goals", "curriculum_update_frequency", "curriculum_c",
+                    "lipschitz_l", "curriculum_value_samples", "value_scaling", "matching_method", "goal_draws")
+
+
+def available_memory_bytes() -> int:
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return 2**62
+
+
+def check_memory(args: Args) -> list:
+    """Refuse sizes whose buffers would not fit in memory (they are filled lazily, so numpy would
+    only fail hours in) or whose curriculum cost tensor (pool x attempt length x K) would not."""
+    task = envs_reset_free.get_task(args.env_id)
+    agents = 1 if (args.oracle or not args.auxiliary) else 2
+    buffers = agents * args.buffer_size * REPLAY_BUFFER.bytes_per_transition(task)
+    curriculum = 0 if not args.curriculum else 4 * 8 * args.curriculum_pool_size * (task.attempt_length + 1) * (
+        args.num_curriculum_goals + task.observation_dim)
+    available = available_memory_bytes()
+    errors = []
+    if buffers > available:
+        errors.append(f"--buffer-size {args.buffer_size} needs {buffers / 2**30:.1f} GiB for {agents} replay buffer(s), "
+                      f"more than the {available / 2**30:.1f} GiB available")
+    if curriculum > available:
+        errors.append(f"--curriculum-pool-size {args.curriculum_pool_size} with --num-curriculum-goals "
+                      f"{args.num_curriculum_goals} needs {curriculum / 2**30:.1f} GiB per curriculum update, "
+                      f"more than the {available / 2**30:.1f} GiB available")
+    return errors
+
+
+def parse_step_counts(argv: list) -> list:
+    """Accept integer-valued scientific notation for integer flags: --total-timesteps 2e6."""
+    int_flags = {f"--{f.name.replace('_', '-')}" for f in fields(Args) if f.type in (int, Optional[int], "int")}
+    out, expect = [], False
+    for token in argv:
+        name, eq, value = token.partition("=")
+        if expect or (eq and name in int_flags):
+            text = token if expect else value
+            try:
+                number = float(text)
+                if "e" in text.lower() and number.is_integer():
+                    text = str(int(number))
+            except ValueError:
+                pass
+            token = text if expect else f"{name}={text}"
+        expect = (not eq) and token in int_flags
+        out.append(token)
+    return out
+
+
+def check_args(args: Args) -> list:
+    """Every invalid flag value or contradictory variant, as one message each."""
+    errors = []
+    for f in fields(args):
+        value = getattr(args, f.name)
+        if isinstance(value, float) and not math.isfinite(value):
+            errors.append(f"--{f.name.replace('_', '-')} must be finite, got {value}")
+    if not 0 <= args.seed < 2**32:
+        errors.append(f"--seed must be in [0, 2**32 - 1] (numpy's seed range), got {args.seed}")
+    for flag, name in (("--exp-name", args.exp_name), ("--run-name", args.run_name)):
+        if name is not None and (not name or "/" in name or os.sep in name or ".." in name):
+            errors.append(f"{flag} {name!r} must be a plain name: no path separators and no '..'")
+    if args.run_name and os.path.exists(os.path.join("runs", args.run_name)):
+        errors += check_resume(args)
+    positive = ["eval_frequency", "num_eval_episodes", "log_frequency", "critic_hidden_dim", "critic_hidden_depth",
+                "critic_target_update_frequency", "actor_hidden_dim", "actor_hidden_depth", "actor_update_frequency",
+                "trunk_dim", "batch_size", "buffer_size", "curriculum_pool_size", "num_curriculum_goals",
+                "curriculum_update_frequency", "curriculum_value_samples"]
+    if args.checkpoint_frequency < 0:
+        errors.append(f"--checkpoint-frequency must be >= 0, got {args.checkpoint_frequency}")
+    for name in positive:
+        if getattr(args, name) <= 0:
+            errors.append(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
+    for name in ["random_steps", "learning_starts", "her_future_k", "goal_draws"]:
+        if getattr(args, name) < 0:
+            errors.append(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    if args.total_timesteps is not None and args.total_timesteps <= 0:
+        errors.append(f"--total-timesteps must be positive, got {args.total_timesteps}")
+    total = args.total_timesteps or envs_reset_free.get_task(args.env_id).total_timesteps
+    if total <= args.learning_starts:
+        errors.append(f"--total-timesteps {total} is not above --learning-starts {args.learning_starts}: "
+                      "no gradient step would ever run")
+    errors += check_memory(args)
+    if args.batch_size > args.buffer_size:
+        errors.append(f"--batch-size {args.batch_size} is larger than --buffer-size {args.buffer_size}")
+    if not 0.0 < args.gamma < 1.0:
+        errors.append(f"--gamma must be in (0, 1), got {args.gamma}")
+    if not 0.0 < args.critic_target_tau <= 1.0:
+        errors.append(f"--critic-target-tau must be in (0, 1], got {args.critic_target_tau}")
+    for name in ["learning_rate", "init_temperature", "lipschitz_l"]:
+        if getattr(args, name) <= 0:
+            errors.append(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
+    if args.min_temperature <= 0 or args.min_temperature > args.init_temperature:
+        errors.append(f"--min-temperature must be in (0, --init-temperature], got {args.min_temperature}")
+    if args.temperature_lr < 0 or args.curriculum_c < 0:
+        errors.append("--temperature-lr and --curriculum-c must be >= 0")
+    if args.curriculum and args.num_curriculum_goals > args.curriculum_pool_size:
+        errors.append(f"--num-curriculum-goals {args.num_curriculum_goals} exceeds --curriculum-pool-size "
+                      f"{args.curriculum_pool_size}: the matching needs at least K candidate trajectories")
+    if args.always_auxiliary and not args.auxiliary:
+        errors.append("--always-auxiliary contradicts --no-auxiliary")
+    if args.oracle:
+        defaults = Args()
+        changed = [f"--{n.replace('_', '-')}" for n in CURRICULUM_FLAGS if getattr(args, n) != getattr(defaults, n)]
+        if changed:
+            errors.append(f"--oracle trains on the evaluation goals without a curriculum: it takes no {', '.join(changed)}")
+    if args.oracle and (args.always_auxiliary or not args.auxiliary):
+        errors.append("--oracle is episodic single-agent SAC+HER: it takes neither --always-auxiliary nor --no-auxiliary")
+    return errors
 
 
 def main(argv=None):
