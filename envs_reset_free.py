@@ -613,8 +613,13 @@ class _FetchCore:
         _mj_set_state(self.env.model, self.env.data, state["mj"])
 
     def render(self, goal, mode):
+        # gymnasium-robotics' render runs mj_forward, which rewrites derived arrays that the next
+        # Fetch step reads (the mocap reset): restore them, so that a video changes nothing
+        state = _mj_get_state(self.env.model, self.env.data)
         self.env.goal = np.asarray(goal[:3])
-        return self.env.render()
+        frame = self.env.render()
+        _mj_set_state(self.env.model, self.env.data, state)
+        return frame
 
     def close(self):
         self.env.close()

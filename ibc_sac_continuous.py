@@ -462,44 +462,50 @@ def pool_values(task, states, mask, value_fn, dist, value_scale, v_min):
     """V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can change the matching of Eq. (hgg), and a
     value that keeps a state out of every argmin elsewhere.  Two exact reductions:
 
-    * V depends on t only through phi_f(s_t): a run of states with the same goal coordinates
-      (a block or a door that did not move) is valued once.
+    * V depends on t only through phi_f(s_t) (through ``value_fn.goal_of(s_t)`` where a value
+      function reads more of the state): a run of states with the same goal coordinates (a
+      block or a door that did not move) is valued once.
     * The cost term of Eq. (hgg_cost), d_tj - value_scale * V_t, is never below d_tj.  The
       states closest to each target are valued first; their terms bound min_t from above, and a
       state whose distance to every target exceeds that bound can never be the argmin -- it
       gets ``v_min``, which keeps its term above the bound too.
 
     With a deterministic value function the chosen (trajectory, t*) pairs and the total cost
-    equal those of the full pass.  With sampled actions, the skipped states never enter the
-    matching and every valued goal gets one estimate with the distribution it had, so the
-    matching is the same in distribution.  Returns the values and the number of states valued."""
+    equal those of the full pass.  With sampled actions the skipped states still never enter the
+    matching, but a run of k equal goals now gets one estimate of V where the full pass drew k
+    and kept the most optimistic: the estimate is unbiased instead of biased upwards, so costs
+    are not identical in distribution to the full pass's.  Returns the values and the number of
+    states valued."""
     n, t_max = mask.shape
-    goals = task.phi_f_of(states)
+    goals = getattr(value_fn, "goal_of", task.phi_f_of)(states)  # what V reads of s_t (phi_f, or all of it)
     new_goal = np.ones(mask.shape, dtype=bool)
     new_goal[:, 1:] = np.any(goals[:, 1:] != goals[:, :-1], axis=-1)
     new_goal &= mask
     group = np.cumsum(new_goal.ravel()).reshape(mask.shape) - 1  # run of equal goals -> one id
-    group_value = np.full(int(new_goal.sum()), np.nan)
+    group_value = np.zeros(int(new_goal.sum()))
+    done = np.zeros(len(group_value), dtype=bool)
     heads = np.flatnonzero(new_goal.ravel())  # the first state of every run, row-major
 
     def value(selected):
         todo = np.unique(group[selected])
-        todo = todo[np.isnan(group_value[todo])]
+        todo = todo[~done[todo]]
         if len(todo):
             rep = np.zeros(n * t_max, dtype=bool)
             rep[heads[todo]] = True
             group_value[todo] = value_fn(states[:, 0], states, rep.reshape(mask.shape))  # one batched pass
+            done[todo] = True
+            check_finite({"values": group_value[todo]}, "curriculum")
 
     d = np.where(mask[:, :, None], dist, np.inf)
     closest = np.zeros(mask.shape, dtype=bool)
     closest[np.arange(n)[:, None], d.argmin(axis=1)] = True
     value(closest & mask)
-    known = ~np.isnan(group_value[group]) & mask
-    term = np.where(known[:, :, None], d - value_scale * np.nan_to_num(group_value[group])[:, :, None], np.inf)
+    known = done[group] & mask
+    term = np.where(known[:, :, None], d - value_scale * group_value[group][:, :, None], np.inf)
     bound = term.min(axis=1, keepdims=True)  # (N, 1, K): min_t of the cost term is at most this
     value(mask & ~known & (d <= bound).any(axis=2))  # the rest: d > bound, so never the argmin
-    values = np.where(mask & ~np.isnan(group_value[group]), np.nan_to_num(group_value[group]), v_min)
-    return values, int((~np.isnan(group_value)).sum())
+    values = np.where(mask & done[group], group_value[group], v_min)
+    return values, int(done.sum())
 
 
 def value_bias_scale(value_scaling, gamma, lipschitz_l, max_goal_distance):
@@ -633,6 +639,7 @@ def make_value_fn(agent: SACAgent, task, num_samples, gamma, chunk=512):
             out[a:a + chunk] = q.mean(0).clamp(-1.0 / (1.0 - gamma), 0.0).cpu().numpy()
         return out
 
+    value_fn.goal_of = task.phi_f_of  # what the value reads of s_t: pool_values groups states on it
     return value_fn
 
 
@@ -795,7 +802,7 @@ def train(args: Args, env=None, eval_env=None):
     attempt["states"].append(obs["observation"])
 
     if resume_path:  # continue exactly where the checkpoint left off
-        ckpt = load_checkpoint(resume_path)
+        ckpt = load_checkpoint(resume_path)  # (check_resume has already read it)
         for m, state in ckpt["torch"]["agents"].items():
             agents[m].load_checkpoint_state(state)
         losses = ckpt["torch"]["losses"]
@@ -827,6 +834,10 @@ def train(args: Args, env=None, eval_env=None):
 
     def save_checkpoint(next_step):
         """Everything the loop needs to continue at ``next_step`` as if nothing happened."""
+        for m, a in agents.items():  # a checkpoint is always a good one to go back to
+            check_finite({"actor": torch.cat([p.detach().flatten() for p in a.actor.parameters()]),
+                          "critic": torch.cat([p.detach().flatten() for p in a.critic.parameters()])},
+                         f"{m} agent's weights")
         ckpt = {"step": next_step, "args": asdict(args), "torch": {
             "agents": {m: a.checkpoint_state() for m, a in agents.items()}, "losses": losses,
             "torch_rng": torch.get_rng_state(),
@@ -865,7 +876,7 @@ def train(args: Args, env=None, eval_env=None):
         print(f"[eval] step {step:>9d} | success {success:.2f} | return {ret:7.2f} | D(A) {deployed_policy_metric:.0f}",
               flush=True)
 
-    # SIGINT, SIGTERM (timeout, docker stop, schedulers) and SIGUSR1 (a scheduler's warning) end
+    # SIGINT, SIGTERM (timeout, docker stop, schedulers) and SIGUSR1/SIGUSR2 (schedulers' warnings) end
     # the run after the current step: the model is saved and the logs are closed, then main exits
     # with 128 + the signal number.  A second SIGINT stops at once.
     stop = {"signal": None}
@@ -875,7 +886,7 @@ def train(args: Args, env=None, eval_env=None):
             raise KeyboardInterrupt
         stop["signal"] = signum
 
-    handled = [signal.SIGINT, signal.SIGTERM] + ([signal.SIGUSR1] if hasattr(signal, "SIGUSR1") else [])
+    handled = [signal.SIGINT, signal.SIGTERM] + [getattr(signal, n) for n in ("SIGUSR1", "SIGUSR2") if hasattr(signal, n)]
     previous_handlers = {}
     if threading.current_thread() is threading.main_thread():
         previous_handlers = {sig: signal.signal(sig, request_stop) for sig in handled}
@@ -976,12 +987,13 @@ def train(args: Args, env=None, eval_env=None):
         # no evaluation is ever recorded from a non-finite policy, and no NaN model is saved
         diverged = f"diverged at step {global_step} ({err} not finite)"
     finally:
-        for sig, handler in previous_handlers.items():
-            signal.signal(sig, handler)
         if args.save_model and diverged is None:
             path = os.path.join(run_dir, f"{args.exp_name}.cleanrl_model")
-            torch.save({m: a.state_dict() for m, a in agents.items()} | {"args": asdict(args)}, path)
+            torch.save({m: a.state_dict() for m, a in agents.items()} | {"args": asdict(args)}, path + ".tmp")
+            os.replace(path + ".tmp", path)  # a second signal during the save never tears the model
             print(f"model saved to {path}", flush=True)
+        for sig, handler in previous_handlers.items():
+            signal.signal(sig, handler)
         writer.close()
         eval_csv.close()
         env.close()
@@ -1008,7 +1020,7 @@ def train(args: Args, env=None, eval_env=None):
 # Flags that may differ when a run is resumed: they change where and what is logged, not what is
 # learned.  --total-timesteps may grow (the run is extended).
 RESUMABLE_CHANGES = {"total_timesteps", "run_name", "track", "wandb_project_name", "wandb_entity", "capture_video",
-                     "save_model", "checkpoint_frequency", "log_frequency", "cuda"}
+                     "save_model", "checkpoint_frequency", "log_frequency"}
 
 
 def checkpoint_step(path: str) -> int:
@@ -1029,8 +1041,13 @@ def write_checkpoint(run_dir: str, step: int, ckpt: dict, keep: int = 2) -> str:
     """Atomic: written under a temporary name, then renamed, so a kill during the write leaves
     the previous checkpoint usable.  Keeps the last ``keep``."""
     path = os.path.join(run_dir, f"checkpoint_{step:012d}.pt")
-    torch.save(ckpt, path + ".tmp")
+    with open(path + ".tmp", "wb") as f:
+        torch.save(ckpt, f)
+        f.flush()
+        os.fsync(f.fileno())  # on disk before the rename, so a crash cannot leave a torn latest file
     os.replace(path + ".tmp", path)
+    for stale in glob.glob(os.path.join(run_dir, "checkpoint_*.pt.tmp")):
+        os.remove(stale)
     for old in list_checkpoints(run_dir)[:-keep]:
         os.remove(old)
     return path
@@ -1076,10 +1093,10 @@ def open_eval_csv(path: str, header: str, resume_step: int):
     if resume_step and os.path.exists(path):
         with open(path) as f:
             rows = [line for line in f.read().splitlines()[1:] if line and int(line.split(",")[0]) < resume_step]
-    f = open(path, "w")
-    f.write("\n".join([header] + rows) + "\n")
-    f.flush()
-    return f
+    with open(path + ".tmp", "w") as f:  # a kill while rewriting never loses the rows
+        f.write("\n".join([header] + rows) + "\n")
+    os.replace(path + ".tmp", path)
+    return open(path, "a")
 
 
 def check_resume(args: Args) -> list:
@@ -1136,6 +1153,12 @@ CURRICULUM_FLAGS = ("curriculum_pool_size", "num_curriculum_goals", "curriculum_
 
 
 def available_memory_bytes() -> int:
+    """MemAvailable (free memory plus reclaimable cache) where the system reports it."""
+    try:
+        with open("/proc/meminfo") as f:
+            return next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration, ValueError):
+        pass
     try:
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):

@@ -35,6 +35,7 @@ import shlex
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -69,6 +70,8 @@ PRESETS = {
     "reward-free": (["c-learning", "c-learning-curriculum"], list(envs_reset_free.ENV_IDS)),
     "auxiliary-ratio": (["ibc"], list(envs_reset_free.ENV_IDS)),
 }
+# exit codes of a run stopped by a signal (it checkpointed and resumes): SIGINT, SIGUSR1, SIGUSR2, SIGTERM
+INTERRUPTED = {130, 138, 140, 143}
 CPU_FLAGS = ["--critic-hidden-dim", "256", "--critic-hidden-depth", "2", "--actor-hidden-dim", "256",
              "--actor-hidden-depth", "2", "--batch-size", "256", "--eval-frequency", "5000"]
 
@@ -200,6 +203,7 @@ def run_local(runs: list[Run], args: Args) -> list[Run]:
         except ImportError:
             gpus = []
     state = {"done": 0, "running": 0, "failed": []}
+    stopping = threading.Event()  # a signal reached the runs: start no new one
     start = time.time()
 
     def status():
@@ -211,6 +215,8 @@ def run_local(runs: list[Run], args: Args) -> list[Run]:
 
     def work(i_run):
         i, run = i_run
+        if stopping.is_set():
+            return
         env_vars = {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
         if gpus:
             env_vars["CUDA_VISIBLE_DEVICES"] = gpus[i % len(gpus)]
@@ -219,6 +225,11 @@ def run_local(runs: list[Run], args: Args) -> list[Run]:
         state["running"] -= 1
         if code == 0:
             state["done"] += 1
+        elif code in INTERRUPTED:
+            stopping.set()
+            print(f"[reproduce] {run.name} stopped by a signal (exit {code}); it resumes when this command is run "
+                  "again. No new run is started.", flush=True)
+            return
         else:
             state["failed"].append(run)
             print(f"[reproduce] FAILED {run.name} (exit {code}); log tail:\n{log_tail(run, args.runs_dir)}", flush=True)
@@ -237,6 +248,8 @@ class _SlurmTask:
 
     def __call__(self) -> int:
         code = run_one(self.run, self.runs_dir)
+        if code in INTERRUPTED:  # checkpointed on the scheduler's signal; the requeued task resumes it
+            return code
         if code != 0:
             raise RuntimeError(f"{self.run.name} exited {code}:\n{log_tail(self.run, self.runs_dir)}")
         return code

@@ -90,3 +90,47 @@ def test_ties_and_clipped_values_keep_the_full_pass_argmin(monkeypatch):
     np.testing.assert_array_equal(results[0][0][0], results[1][0][0])
     np.testing.assert_array_equal(results[0][0][1], results[1][0][1])
     assert results[0][1] == results[1][1]
+
+
+def test_a_value_function_that_reads_the_whole_state_is_grouped_on_it(monkeypatch):
+    """C-learning's --goal-space state value reads all of s_t: a block that stands still while
+    the gripper moves must not share one value (the grouping follows value_fn.goal_of)."""
+    task = envs_reset_free.TASKS["FetchPush"]
+    k = 5
+    args = ibc_c_learning.Args(env_id="FetchPush", num_curriculum_goals=k, curriculum=True)
+    obs, goals = envs_reset_free.sample_initial_observations("FetchPush", k, seed=0)
+    rng = np.random.default_rng(3)
+    trajs = []
+    for _ in range(12):
+        s = np.repeat(obs[:1], 20, axis=0).copy()
+        s[:, 0:3] += np.cumsum(rng.normal(scale=0.02, size=(20, 3)), axis=0)  # the gripper moves
+        s[10:, 3:6] += rng.normal(scale=0.05, size=3)  # the block jumps once, else stands still
+        trajs.append(s)
+
+    def value_fn(s0, states, mask):  # depends on the gripper too
+        i, t = np.nonzero(mask)
+        return -np.clip(300.0 * np.linalg.norm(states[i, t, 0:3] - s0[i, 0:3], axis=1), 0, 100)
+
+    value_fn.goal_of = lambda states: states
+    results = []
+    for prune in (True, False):
+        cur = ibc_c_learning.BidirectionalCurriculum(task, args, obs, goals, 0.3, np.random.default_rng(0))
+        pool = ibc_c_learning.TrajectoryPool(100, task)
+        pool.trajectories.extend(trajs)
+        if not prune:
+            monkeypatch.setattr(ibc_c_learning, "pool_values", full_pass)
+        out = cur.update(pool, value_fn)
+        results.append((cur.last_choice, out["cost"]))
+        monkeypatch.undo()
+    np.testing.assert_array_equal(results[0][0][1], results[1][0][1])
+    assert results[0][1] == results[1][1]
+
+
+def test_a_non_finite_value_is_never_hidden():
+    task = envs_reset_free.TASKS["PointUMaze"]
+    states = np.zeros((2, 3, task.observation_dim))
+    states[:, :, 0] = [[0, 1, 2], [3, 4, 5]]
+    mask = np.ones((2, 3), dtype=bool)
+    dist = np.ones((2, 3, 1))
+    with pytest.raises(ibc_sac_continuous.Diverged):
+        ibc_sac_continuous.pool_values(task, states, mask, lambda s0, st, m: np.full(m.sum(), np.nan), dist, 0.1, -100.0)

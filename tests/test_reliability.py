@@ -183,8 +183,9 @@ def test_an_existing_run_directory_is_never_mixed_into(tmp_path, monkeypatch, ca
 # videos change no number
 # ---------------------------------------------------------------------------------------------
 @pytest.mark.slow
-def test_capture_video_changes_no_logged_number(tmp_path):
-    flags = TINY + ["--env-id", "PointUMaze", "--total-timesteps", "400", "--no-curriculum"]
+@pytest.mark.parametrize("env_id", ["PointUMaze", "FetchReach"])  # Fetch's renderer runs mj_forward
+def test_capture_video_changes_no_logged_number(tmp_path, env_id):
+    flags = TINY + ["--env-id", env_id, "--total-timesteps", "400", "--no-curriculum"]
     rows = []
     for name, extra in (("plain", []), ("video", ["--capture-video"])):
         res = run_script("ibc_sac_continuous.py", flags + ["--run-name", name] + extra, cwd=tmp_path)
