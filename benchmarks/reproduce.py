@@ -319,8 +319,10 @@ def plot(runs: list[Run], args: Args) -> None:
             curves = [c for c in curves if c and metric in c]
             if not curves:
                 continue
-            steps = sorted(set.intersection(*(set(c["step"].tolist()) for c in curves)))
-            stats = [bootstrap_ci(np.array([c[metric][c["step"] == s][0] for c in curves])) for s in steps]
+            # every step some seed reached; a run cut short contributes up to where it got
+            steps = sorted(set.union(*(set(c["step"].tolist()) for c in curves)))
+            stats = [bootstrap_ci(np.array([c[metric][c["step"] == s][0] for c in curves if s in c["step"]]))
+                     for s in steps]
             mean, lo, hi = (np.array(x) for x in zip(*stats)) if stats else (np.array([]),) * 3
             line, = ax.plot(steps, mean, label=f"{VARIANT_LABELS[variant]} (n={len(curves)})")
             ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
@@ -338,7 +340,7 @@ def plot(runs: list[Run], args: Args) -> None:
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel(label)
-    axes[0][-1].legend(fontsize=7, loc="best")
+    axes[0][-1].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     os.makedirs(args.figures_dir, exist_ok=True)
     png = os.path.join(args.figures_dir, f"{args.figure}.png")
