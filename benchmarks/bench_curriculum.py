@@ -73,13 +73,15 @@ def bench(env_id, samples, bf16, repeats, size, distinct, full=False):
     max_goal_distance = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], tg[None]).max())
     agent = S.SACAgent(task.observation_dim + 2 * task.goal_dim, task.action_dim, args, torch.device("cpu"))
     value_fn = S.make_value_fn(agent, task, samples, args.gamma)
-    timed = []
+    timed = [0.0]  # value-pass seconds of the current update (it may call value_fn twice)
 
     def timed_value_fn(*xs):
         t0 = time.perf_counter()
         out = value_fn(*xs)
-        timed.append(time.perf_counter() - t0)
+        timed[-1] += time.perf_counter() - t0
         return out
+
+    timed_value_fn.goal_of = value_fn.goal_of
 
     totals, fractions = [], []
     pruned_pass = S.pool_values
@@ -90,6 +92,8 @@ def bench(env_id, samples, bf16, repeats, size, distinct, full=False):
         out = cur.update(pool, timed_value_fn)
         totals.append(out["update_seconds"])
         fractions.append(out["valued_fraction"])
+        timed.append(0.0)
+    timed.pop()
     S.pool_values = pruned_pass
     return float(np.median(totals)), float(np.median(timed)) if timed else 0.0, float(np.median(fractions))
 
@@ -120,7 +124,7 @@ def main():
                 cells.append(f"{total:.2f} s ({value:.2f} s)")
             cells.append(f"{fraction:.3f}")
             if a.compare_full:
-                total, _, _ = bench(env_id, m, False, a.repeats, a.pool, a.distinct, full=True)
+                total, _, _ = bench(env_id, m, False, 1, a.pool, a.distinct, full=True)  # one repeat: slow
                 cells += [f"{total:.2f} s", f"x{total / fp32:.1f}" if fp32 else "-"]
             states = a.pool * (E.get_task(env_id).attempt_length + 1)
             print(f"| {env_id} | {states:,} | {m} | " + " | ".join(cells) + " |", flush=True)
