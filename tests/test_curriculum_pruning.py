@@ -25,6 +25,22 @@ def full_pass(task, states, mask, value_fn, dist, value_scale, v_min):
     return values, int(mask.sum())
 
 
+def pruned_and_full(module, monkeypatch, task, args, obs, targets, max_distance, trajectories, value_fn):
+    """One curriculum update with the pruned value pass, one with the full pass, on the same
+    pool: [(last_choice, cost, forward_goals, stats)] for each."""
+    results = []
+    for prune in (True, False):
+        cur = module.BidirectionalCurriculum(task, args, obs, targets, max_distance, np.random.default_rng(0))
+        pool = module.TrajectoryPool(1000, task)
+        pool.trajectories.extend(trajectories)
+        if not prune:
+            monkeypatch.setattr(module, "pool_values", full_pass)
+        out = cur.update(pool, value_fn)
+        results.append((cur.last_choice, out["cost"], cur.forward_goals.copy(), out))
+        monkeypatch.undo()
+    return results
+
+
 def pool_with_repeats(task, rng, n=60, length=30):
     """Trajectories that often stand still (repeated goals) and wander far from the targets."""
     pool = []
@@ -44,25 +60,17 @@ def test_pruned_value_pass_gives_the_same_matching(module, scaling, monkeypatch)
     args = module.Args(env_id="PointUMaze", num_curriculum_goals=k, value_scaling=scaling)
     obs, _ = envs_reset_free.sample_initial_observations("PointUMaze", k, seed=0)
     targets = task.target_goal_set(0)[np.arange(k) % 30]
-    results = []
-    for prune in (True, False):
-        rng = np.random.default_rng(5)
-        cur = module.BidirectionalCurriculum(task, args, obs, targets, 11.3, np.random.default_rng(0))
-        pool = module.TrajectoryPool(1000, task)
-        pool.trajectories.extend(pool_with_repeats(task, rng))
-        calls = []
-        if not prune:
-            monkeypatch.setattr(module, "pool_values", full_pass)
-        out = cur.update(pool, deterministic_value_fn(task, calls))
-        results.append((cur.last_choice, out["cost"], cur.forward_goals.copy(), sum(calls), out))
-        monkeypatch.undo()
-    (choice_p, cost_p, goals_p, n_p, out_p), (choice_f, cost_f, goals_f, n_f, _) = results
+    trajectories = pool_with_repeats(task, np.random.default_rng(5))
+    calls = []
+    (choice_p, cost_p, goals_p, out_p), (choice_f, cost_f, goals_f, _) = pruned_and_full(
+        module, monkeypatch, task, args, obs, targets, 11.3, trajectories, deterministic_value_fn(task, calls))
+    n_p, n_f = sum(calls[:-1]), calls[-1]  # the full pass is the last call; the pruned pass made the others
     np.testing.assert_array_equal(choice_p[0], choice_f[0])
     np.testing.assert_array_equal(choice_p[1], choice_f[1])
     assert cost_p == cost_f
     np.testing.assert_array_equal(goals_p, goals_f)
     assert n_p < 0.5 * n_f, (n_p, n_f)  # repeats and far states were skipped
-    assert out_p["valued_fraction"] == pytest.approx(n_p / sum(len(s) for s in pool.trajectories))
+    assert out_p["valued_fraction"] == pytest.approx(n_p / sum(len(s) for s in trajectories))
 
 
 def test_ties_and_clipped_values_keep_the_full_pass_argmin(monkeypatch):
@@ -77,16 +85,7 @@ def test_ties_and_clipped_values_keep_the_full_pass_argmin(monkeypatch):
     base[:, :2] = [[0, 0], [1, 0], [1, 0], [2, 0], [1, 0], [1, 0], [3, 0], [4, 0], [3, 0], [4, 0], [4, 0], [5, 0]]
     trajs = [base + [i * 0.5, 0, 0, 0, 0, 0] for i in range(6)]
     zero = lambda s0, states, m: np.zeros(m.sum())  # noqa: E731 -- every value clipped at 0
-    results = []
-    for prune in (True, False):
-        cur = ibc_sac_continuous.BidirectionalCurriculum(task, args, obs, targets, 11.3, np.random.default_rng(0))
-        pool = ibc_sac_continuous.TrajectoryPool(100, task)
-        pool.trajectories.extend(trajs)
-        if not prune:
-            monkeypatch.setattr(ibc_sac_continuous, "pool_values", full_pass)
-        out = cur.update(pool, zero)
-        results.append((cur.last_choice, out["cost"]))
-        monkeypatch.undo()
+    results = pruned_and_full(ibc_sac_continuous, monkeypatch, task, args, obs, targets, 11.3, trajs, zero)
     np.testing.assert_array_equal(results[0][0][0], results[1][0][0])
     np.testing.assert_array_equal(results[0][0][1], results[1][0][1])
     assert results[0][1] == results[1][1]
@@ -112,16 +111,7 @@ def test_a_value_function_that_reads_the_whole_state_is_grouped_on_it(monkeypatc
         return -np.clip(300.0 * np.linalg.norm(states[i, t, 0:3] - s0[i, 0:3], axis=1), 0, 100)
 
     value_fn.goal_of = lambda states: states
-    results = []
-    for prune in (True, False):
-        cur = ibc_c_learning.BidirectionalCurriculum(task, args, obs, goals, 0.3, np.random.default_rng(0))
-        pool = ibc_c_learning.TrajectoryPool(100, task)
-        pool.trajectories.extend(trajs)
-        if not prune:
-            monkeypatch.setattr(ibc_c_learning, "pool_values", full_pass)
-        out = cur.update(pool, value_fn)
-        results.append((cur.last_choice, out["cost"]))
-        monkeypatch.undo()
+    results = pruned_and_full(ibc_c_learning, monkeypatch, task, args, obs, goals, 0.3, trajs, value_fn)
     np.testing.assert_array_equal(results[0][0][1], results[1][0][1])
     assert results[0][1] == results[1][1]
 
