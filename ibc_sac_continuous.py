@@ -1006,7 +1006,9 @@ def train(args: Args, env=None, eval_env=None):
         stats["stopped_by"] = int(stop["signal"])
         print(f"stopped by {signal.Signals(stop['signal']).name} at step {next_step}: logs closed"
               + (", model saved" if args.save_model else "")
-              + (f", checkpoint {last_checkpoint} (run the same command to resume)" if last_checkpoint else ""), flush=True)
+              + (f", checkpoint {last_checkpoint} (" + ("run the same command to resume)" if args.run_name else
+                                                           f"resume with --run-name {run_name})") if last_checkpoint else ""),
+              flush=True)
     if update_phase_start is not None:  # env steps per second once every step also updates
         stats["update_phase_sps"] = (total_timesteps - update_phase_start[0]) / (time.time() - update_phase_start[1])
     stats["losses"] = {m: {key: float(v) for key, v in ls.items()} for m, ls in losses.items()}
