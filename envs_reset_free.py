@@ -69,14 +69,13 @@ class Task:
     eval_horizon: int  # max steps of an evaluation episode
     total_timesteps: int  # the paper's training budget
     cpu_total_timesteps: int  # the reduced budget of benchmarks/reproduce.py --scale cpu (2-core CPU, small nets)
-    num_targets: int  # K of the authors' config: distinct (s0*, g*) pairs in T*
     # T*: rho_tar as a fixed list of forward goals (cycled to the curriculum size), or None to
     # draw them from the evaluation goal distribution (Fetch).
     target_goals: Optional[tuple]
     # Fetch / maze draw T* once for the whole run; EARL envs redraw rho_0,tar at every update.
     redraw_targets_each_update: bool
     init_target_noise: float  # rho_0,tar = rho_0 samples + U(-x, x) on every observation dim
-    init_target_clip: tuple  # ((dims...), low, high) clips applied to rho_0,tar states
+    init_target_clip: tuple  # (low, high) per observation dim for rho_0,tar states
     goal_noise_f: tuple  # std of the Gaussian noise on forward curriculum goals, per goal dim
     goal_noise_a: tuple  # ... on auxiliary curriculum goals, per goal dim
     goal_clip_f: tuple  # (low, high) per goal dim for forward goals (+-inf = unclipped)
@@ -176,9 +175,7 @@ class Task:
         """rho_0,tar samples: rho_0 observations + U(-noise, noise) per dim, then clipped."""
         s = np.asarray(states, dtype=np.float64)
         s = s + rng.uniform(-self.init_target_noise, self.init_target_noise, size=s.shape)
-        for dims, lo, hi in self.init_target_clip:
-            s[..., list(dims)] = np.clip(s[..., list(dims)], lo, hi)
-        return s
+        return np.clip(s, *self.init_target_clip)
 
 
 def check_mode(mode: str) -> str:
@@ -1016,10 +1013,11 @@ class SawyerDoorCore:
 _INF = np.inf
 
 
-def _clip(g, lo=None, hi=None):
-    """Per-goal-dim clipping bounds: dict {dim: (lo, hi)} -> (low tuple, high tuple)."""
-    low, high = [-_INF] * g, [_INF] * g
-    for d, (a, b) in (lo or {}).items():
+def _clip(n_dims, bounds=None):
+    """Clipping bounds, the one format of every clip in the table: {dim: (lo, hi)} -> (low tuple,
+    high tuple) over n_dims dims, unlisted dims unclipped."""
+    low, high = [-_INF] * n_dims, [_INF] * n_dims
+    for d, (a, b) in (bounds or {}).items():
         low[d], high[d] = a, b
     return tuple(low), tuple(high)
 
@@ -1066,14 +1064,16 @@ def _door_goal_state(g, s):
     return s
 
 
-_PUSH_BOX = {0: (1.19786948, 1.49786948), 1: (0.59894948, 0.89894948)}  # authors' clips (qpos numbers)
-_FETCH_INIT_CLIP = (((2,), 0.42, 1.0), ((3,), 1.19786948, 1.49786948), ((4,), 0.59894948, 0.89894948))
+# FetchPush's block box in x and y (the block's start +-0.15 m); Pick&Place borrows it, see there
+_PUSH_BOX = {0: (1.19786948, 1.49786948), 1: (0.59894948, 0.89894948)}
+# rho_0,tar: the gripper above the table (z >= 0.42), the block inside Push's box
+_FETCH_INIT_CLIP = {2: (0.42, 1.0), 3: _PUSH_BOX[0], 4: _PUSH_BOX[1]}
 
 # Push and Pick&Place differ only in the block's z range (on the table / up to 1 m).
 _fetch_block_common = dict(
     observation_dim=25, action_dim=4, phi_f=(3, 4, 5), phi_a=(0, 1, 2), threshold_f=0.05, threshold_a=0.05,
     attempt_length=50, hard_reset_horizon=100_000, eval_horizon=50, total_timesteps=2_000_000, cpu_total_timesteps=200_000,
-    num_targets=50, target_goals=None, redraw_targets_each_update=False, init_target_noise=0.05,
+    target_goals=None, redraw_targets_each_update=False, init_target_noise=0.05,
     goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3, goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
     pool_min_displacement=0.01, goal_state_fn=_fetch_block_goal_state,
 )
@@ -1081,23 +1081,23 @@ _fetch_block_common = dict(
 TASKS = {
     "FetchPush": Task(
         env_id="FetchPush", core=_fetch_push_core, **_fetch_block_common,
-        init_target_clip=_FETCH_INIT_CLIP + (((5,), 0.42, 0.43),),
+        init_target_clip=_clip(25, _FETCH_INIT_CLIP | {5: (0.42, 0.43)}),
         goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 0.43)}),
         description="push the block to a goal on the table; the block lives in a +-0.15 m box",
     ),
     "FetchPickAndPlace": Task(
         env_id="FetchPickAndPlace", core=_fetch_pnp_core, **_fetch_block_common,
-        init_target_clip=_FETCH_INIT_CLIP + (((5,), 0.42, 1.0),),
-        # the goal box borrows Push's x/y numbers (the authors' clips); Pick&Place's own block box
-        # is 6 mm off in x (_FETCH_BLOCK_CENTRE) -- kept as released
+        init_target_clip=_clip(25, _FETCH_INIT_CLIP | {5: (0.42, 1.0)}),
+        # Push's x/y box, not Pick&Place's own: this block starts 6 mm further in x
+        # (_FETCH_BLOCK_CENTRE), but the paper's Pick&Place curves were made with Push's box
         goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 1.0)}),
         description="move the block to a goal on the table or in the air (half the goals)",
     ),
     "FetchReach": Task(
         env_id="FetchReach", core=_fetch_reach_core, observation_dim=10, action_dim=4, phi_f=(0, 1, 2), phi_a=(0, 1, 2),
         threshold_f=0.05, threshold_a=0.05, attempt_length=50, hard_reset_horizon=100_000,
-        eval_horizon=50, total_timesteps=1_000_000, cpu_total_timesteps=20_000, num_targets=50, target_goals=None,
-        redraw_targets_each_update=False, init_target_noise=0.05, init_target_clip=(((2,), 0.42, 1.0),),
+        eval_horizon=50, total_timesteps=1_000_000, cpu_total_timesteps=20_000, target_goals=None,
+        redraw_targets_each_update=False, init_target_noise=0.05, init_target_clip=_clip(10, {2: (0.42, 1.0)}),
         goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3,
         goal_clip_f=_clip(3, {2: (0.42, 1.0)}), goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
         pool_min_displacement=0.01, goal_state_fn=_fetch_reach_goal_state,
@@ -1106,9 +1106,9 @@ TASKS = {
     "PointUMaze": Task(
         env_id="PointUMaze", core=PointUMazeCore, observation_dim=6, action_dim=2, phi_f=(0, 1), phi_a=(0, 1),
         threshold_f=0.6, threshold_a=0.6, attempt_length=100, hard_reset_horizon=200_000,
-        eval_horizon=100, total_timesteps=1_000_000, cpu_total_timesteps=100_000, num_targets=50,
+        eval_horizon=100, total_timesteps=1_000_000, cpu_total_timesteps=100_000,
         target_goals=tuple(map(tuple, _UMAZE_WAYPOINTS)), target_goal_jitter=0.1, train_on_target_goals=True,
-        redraw_targets_each_update=False, init_target_noise=0.1, init_target_clip=(),
+        redraw_targets_each_update=False, init_target_noise=0.1, init_target_clip=_clip(6),
         goal_noise_f=(0.3, 0.3), goal_noise_a=(0.3, 0.3), goal_clip_f=_clip(2), goal_clip_a=_clip(2),
         pool_min_displacement=0.1, goal_state_fn=_maze_goal_state,
         description="walk the point from (0, 0) around the U to (0, 8)",
@@ -1116,13 +1116,13 @@ TASKS = {
     "TabletopManipulation": Task(
         env_id="TabletopManipulation", core=TabletopCore, observation_dim=6, action_dim=3, phi_f=(0, 1, 2, 3), phi_a=(0, 1),
         threshold_f=0.2, threshold_a=0.2, attempt_length=100, hard_reset_horizon=200_000,
-        eval_horizon=200, total_timesteps=2_000_000, cpu_total_timesteps=200_000, num_targets=5,
+        eval_horizon=200, total_timesteps=2_000_000, cpu_total_timesteps=200_000,
         # T* = [the initial state, the 4 eval goals]: returning the mug to its start is a target too
         target_goals=tuple(map(tuple, np.concatenate(
             [[_TABLETOP_INIT], np.concatenate([np.zeros((4, 2)), _TABLETOP_MUG_GOALS], axis=1)]))),
         train_on_target_goals=True,
         redraw_targets_each_update=True, init_target_noise=0.05,
-        init_target_clip=(((0, 1, 2, 3), -_TABLETOP_LIMIT, _TABLETOP_LIMIT),),
+        init_target_clip=_clip(6, {d: (-_TABLETOP_LIMIT, _TABLETOP_LIMIT) for d in range(4)}),
         goal_noise_f=(0.0, 0.0, 0.1, 0.1), goal_noise_a=(0.0, 0.0, 0.0, 0.0),
         goal_clip_f=_clip(4, {d: (-_TABLETOP_LIMIT, _TABLETOP_LIMIT) for d in range(4)}),
         goal_clip_a=_clip(4, {d: (-_TABLETOP_LIMIT, _TABLETOP_LIMIT) for d in range(2)} | {2: (0.0, 0.0), 3: (0.0, 0.0)}),
@@ -1134,17 +1134,19 @@ TASKS = {
 _door_common = dict(
     action_dim=4, phi_f=(4, 5, 6), phi_a=(0, 1, 2), threshold_f=0.02, threshold_a=0.05,
     attempt_length=200, hard_reset_horizon=200_000, eval_horizon=300, total_timesteps=2_000_000,
-    cpu_total_timesteps=200_000, num_targets=2, target_goals=(tuple(_DOOR_INIT_HANDLE), tuple(_DOOR_GOAL_HANDLE)),
+    cpu_total_timesteps=200_000, target_goals=(tuple(_DOOR_INIT_HANDLE), tuple(_DOOR_GOAL_HANDLE)),
     train_on_target_goals=True,
-    redraw_targets_each_update=True, init_target_noise=0.05, init_target_clip=(((6,), 0.1, 0.11),),
+    redraw_targets_each_update=True, init_target_noise=0.05,
     goal_noise_f=(0.005, 0.005, 0.0), goal_noise_a=(0.0, 0.0, 0.0),
     goal_clip_f=_clip(3, {2: (0.1, 0.11)}), goal_clip_a=_clip(3), pool_min_displacement=0.01,
     goal_state_fn=_door_goal_state,
 )
 TASKS["SawyerDoor"] = Task(env_id="SawyerDoor", core=SawyerDoorCore, observation_dim=7, **_door_common,
+                           init_target_clip=_clip(7, {6: (0.1, 0.11)}),
                            description="close the door (handle within 2 cm of its closed position)")
 TASKS["SawyerDoorVel"] = Task(env_id="SawyerDoorVel", core=lambda render_mode=None: SawyerDoorCore(render_mode, velocity=True),
                               observation_dim=10, **_door_common, in_paper=False,
+                              init_target_clip=_clip(10, {6: (0.1, 0.11)}),
                               description="SawyerDoor with the handle velocity in the observation (paper App. B.1)")
 
 # Derived from the table: adding an env is one Task entry plus its core.

@@ -21,7 +21,7 @@ import sys
 import threading
 import time
 from dataclasses import asdict, dataclass, fields
-from typing import Literal, Optional
+from typing import Annotated, Literal, Optional
 
 import numpy as np
 import torch
@@ -59,8 +59,8 @@ class Args:
     """write a resumable checkpoint to runs/<run-name>/ every this many env steps, at the end and on SIGTERM/SIGINT/SIGUSR1 (0: never); rerunning with the same --run-name resumes"""
 
     # ---- environment and budget -------------------------------------------------------------
-    env_id: str = "FetchPush"
-    """the task: FetchPush, FetchPickAndPlace, FetchReach, PointUMaze, TabletopManipulation, SawyerDoor (or SawyerDoorVel)"""
+    env_id: Annotated[str, tyro.conf.arg(help="the task: " + "; ".join(
+        f"{task.env_id} ({task.description})" for task in envs_reset_free.TASKS.values()))] = "FetchPush"
     total_timesteps: Optional[int] = None
     """total environment steps (default: the task table's budget, 1e6 or 2e6)"""
     eval_frequency: int = 10000
@@ -124,7 +124,7 @@ class Args:
     curriculum_value_samples: int = 10
     """actions sampled per pool state to estimate the value proxy in the cost"""
     value_scaling: Literal["normalized", "raw"] = "normalized"
-    """'normalized': -V*(1-gamma)*max_goal_distance/L (normalised, as the released IBC code); 'raw': -V/L literally"""
+    """'normalized': -V*(1-gamma)*max_goal_distance/L (V and distances normalised, the units L = 5 is meant in); 'raw': -V/L literally"""
     matching_method: Literal["scipy", "mcmf"] = "scipy"
     """solver of Eq. (hgg): scipy's linear_sum_assignment (fast) or our min-cost max-flow (same optimum)"""
     goal_draws: int = 2
@@ -396,7 +396,7 @@ class CLearningReplayBuffer:
             "x": np.concatenate([self.obs[i], goal], axis=1),
             "action": self.action[i],
             "x_next": np.concatenate([self.next_obs[i], goal], axis=1),
-            "n_next": n_next, "goal": goal, "index": i,
+            "n_next": n_next,
         }
 
 
@@ -439,8 +439,8 @@ def goal_space_view(task, goal_space: str, reference):
 # Bidirectional curriculum (Section 4.2): trajectory pool, Eq. (hgg_cost), Eq. (hgg)
 # =============================================================================================
 class TrajectoryPool:
-    """FIFO pool of past forward attempts (states s_0 ... s_T).  Unlike the released code we keep
-    the final state s_T: the paper's trajectories run to s_{t_final}."""
+    """FIFO pool of past forward attempts (states s_0 ... s_T), final state included: the paper's
+    trajectories run to s_{t_final}."""
 
     def __init__(self, capacity, task):
         self.trajectories = collections.deque(maxlen=capacity)
@@ -448,13 +448,24 @@ class TrajectoryPool:
 
     def add(self, states: np.ndarray) -> bool:
         """Insert if the object (phi_f) or the agent (phi_a) moved during the attempt."""
-        t = self.task
-        moved = max(np.linalg.norm(t.phi_f_of(states[-1]) - t.phi_f_of(states[0])),
-                    np.linalg.norm(t.phi_a_of(states[-1]) - t.phi_a_of(states[0])))
-        if moved > t.pool_min_displacement:
+        task = self.task
+        moved = max(np.linalg.norm(task.phi_f_of(states[-1]) - task.phi_f_of(states[0])),
+                    np.linalg.norm(task.phi_a_of(states[-1]) - task.phi_a_of(states[0])))
+        if moved > task.pool_min_displacement:
             self.trajectories.append(np.asarray(states, dtype=np.float64))
             return True
         return False
+
+    def padded(self):
+        """The pool as one array (N, T_max, obs_dim) and its validity mask (N, T_max); the
+        padding repeats s_0, so every entry is finite."""
+        trajs = list(self.trajectories)
+        n, t_max = len(trajs), max(len(s) for s in trajs)
+        states = np.repeat(np.stack([s[:1] for s in trajs]), t_max, axis=1)
+        mask = np.zeros((n, t_max), dtype=bool)
+        for i, s in enumerate(trajs):
+            states[i, : len(s)], mask[i, : len(s)] = s, True
+        return states, mask
 
     def __len__(self):
         return len(self.trajectories)
@@ -463,89 +474,141 @@ class TrajectoryPool:
 def goal_distances(task, states, target_goals):
     """The distance d(., .) of Eq. (lipschitz) on goals, Euclidean in the forward goal space:
     d(phi_f(s_t^i), g*_j) for every pool state and target, (N, T, K)."""
-    return np.linalg.norm(task.phi_f_of(states)[:, :, None, :] - target_goals[None, None], axis=-1)
+    goals = task.phi_f_of(states)
+    squared = np.zeros(goals.shape[:-1] + (len(target_goals),))
+    for d in range(goals.shape[-1]):  # one goal coordinate at a time: no (N, T, K, dim) temporary
+        squared += (goals[..., d, None] - target_goals[:, d]) ** 2
+    return np.sqrt(squared)
 
 
-def pool_values(task, states, mask, value_fn, dist, value_scale, v_min):
-    """V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can change the matching of Eq. (hgg), and a
-    value that keeps a state out of every argmin elsewhere.  Two exact reductions:
-
-    * V depends on t only through phi_f(s_t) (through ``value_fn.goal_of(s_t)`` where a value
-      function reads more of the state): a run of states with the same goal coordinates (a
-      block or a door that did not move) is valued once.
-    * The cost term of Eq. (hgg_cost), d_tj - value_scale * V_t, is never below d_tj.  The
-      states closest to each target are valued first; their terms bound min_t from above, and a
-      state whose distance to every target exceeds that bound can never be the argmin -- it
-      gets ``v_min``, which keeps its term above the bound too.
-
-    With a deterministic value function the chosen (trajectory, t*) pairs and the total cost
-    equal those of the full pass.  With sampled actions the skipped states still never enter the
-    matching, but a run of k equal goals now gets one estimate of V where the full pass drew k
-    and kept the most optimistic: the estimate is unbiased instead of biased upwards, so costs
-    are not identical in distribution to the full pass's.  Returns the values and the number of
-    states valued."""
-    n, t_max = mask.shape
-    goals = getattr(value_fn, "goal_of", task.phi_f_of)(states)  # what V reads of s_t (phi_f, or all of it)
-    new_goal = np.ones(mask.shape, dtype=bool)
-    new_goal[:, 1:] = np.any(goals[:, 1:] != goals[:, :-1], axis=-1)
-    new_goal &= mask
-    group = np.cumsum(new_goal.ravel()).reshape(mask.shape) - 1  # run of equal goals -> one id
-    group_value = np.zeros(int(new_goal.sum()))
-    done = np.zeros(len(group_value), dtype=bool)
-    heads = np.flatnonzero(new_goal.ravel())  # the first state of every run, row-major
-
-    def value(selected):
-        todo = np.unique(group[selected])
-        todo = todo[~done[todo]]
-        if len(todo):
-            rep = np.zeros(n * t_max, dtype=bool)
-            rep[heads[todo]] = True
-            group_value[todo] = value_fn(states[:, 0], states, rep.reshape(mask.shape))  # one batched pass
-            done[todo] = True
-            check_finite({"values": group_value[todo]}, "curriculum")
-
-    d = np.where(mask[:, :, None], dist, np.inf)
-    closest = np.zeros(mask.shape, dtype=bool)
-    closest[np.arange(n)[:, None], d.argmin(axis=1)] = True
-    value(closest & mask)
-    known = done[group] & mask
-    term = np.where(known[:, :, None], d - value_scale * group_value[group][:, :, None], np.inf)
-    bound = term.min(axis=1, keepdims=True)  # (N, 1, K): min_t of the cost term is at most this
-    value(mask & ~known & (d <= bound).any(axis=2))  # the rest: d > bound, so never the argmin
-    values = np.where(mask & done[group], group_value[group], v_min)
-    return values, int(done.sum())
+def initial_state_distances(task, states, target_inits):
+    """||phi_a(s0*_j) - phi_a(s_0^i)||: the initial-state term of Eq. (hgg_cost) before its weight c, (N, K)."""
+    return np.linalg.norm(task.phi_a_of(states[:, 0])[:, None, :] - task.phi_a_of(target_inits)[None], axis=-1)
 
 
 def value_bias_scale(value_scaling, gamma, lipschitz_l, max_goal_distance):
     """The factor in front of V in Eq. (hgg_cost), where the paper writes 1/L (L from Eq.
     (lipschitz), which turns Eq. (value_ftn) into the surrogate Eq. (surrogate)).
 
-    'normalized' (default, as the released code): (1 - gamma) * max_goal_distance / L, i.e. the
-    paper's V/L applied to the value normalised to [-1, 0] ((1 - gamma) V) and to distances
-    normalised by the largest rho_0-to-target distance: the units in which L = 5 (Table 2) is
-    meaningful.  'raw': 1/L literally, with V in [-1/(1-gamma), 0] -- with L = 5 the value term
-    (up to 20) then swamps goal distances of ~0.3 m."""
+    'normalized' (default): (1 - gamma) * max_goal_distance / L, i.e. the paper's V/L applied to
+    the value normalised to [-1, 0] ((1 - gamma) V) and to distances normalised by the largest
+    rho_0-to-target distance: the units in which L = 5 (Table 2) is meaningful.  'raw': 1/L
+    literally, with V in [-1/(1-gamma), 0] -- with L = 5 the value term (up to 20) then swamps
+    goal distances of ~0.3 m."""
     if value_scaling == "normalized":
         return (1.0 - gamma) * max_goal_distance / lipschitz_l
     return 1.0 / lipschitz_l
 
 
-def curriculum_cost(task, states, mask, values, target_inits, target_goals, c, value_scale, dist=None):
+def curriculum_cost(task, states, mask, values, target_inits, target_goals, c, value_scale, dist=None, init_dist=None):
     """The cost of Eq. (hgg_cost) for every (trajectory i, target j):
 
         w_ij = c * ||phi_a(s0*_j) - phi_a(s_0^i)|| + min_t ( d(phi_f(s_t^i), g*_j) - value_scale * V_it )
 
     with value_scale from ``value_bias_scale`` (the paper's 1/L) and V_it = V^{pi_f}(s_0^i,
-    phi_f(s_t^i)) of Eq. (value_ftn).  states (N, T, obs_dim) are padded trajectories with a
-    validity mask (N, T); values (N, T).  Returns the cost (N, K) and the minimising t* (N, K)."""
-    if dist is None:
-        dist = goal_distances(task, states, target_goals)  # (N, T, K)
-    term = dist - value_scale * values[:, :, None]
-    term[~mask] = np.inf
+    phi_f(s_t^i)) of Eq. (value_ftn), in [-1/(1-gamma), 0]; d in the task's goal units.
+    states (N, T, obs_dim) are padded trajectories with a validity mask (N, T); values (N, T).
+    ``dist`` and ``init_dist`` may be passed when already computed.  Returns the cost (N, K)
+    and the minimising t* (N, K)."""
+    dist = goal_distances(task, states, target_goals) if dist is None else dist  # (N, T, K)
+    init_dist = initial_state_distances(task, states, target_inits) if init_dist is None else init_dist
+    term = np.where(mask[:, :, None], dist - value_scale * values[:, :, None], np.inf)
     t_star = term.argmin(axis=1)  # (N, K)
     forward_term = np.take_along_axis(term, t_star[:, None, :], axis=1)[:, 0, :]
-    init_term = np.linalg.norm(task.phi_a_of(states[:, 0])[:, None, :] - task.phi_a_of(target_inits)[None], axis=-1)
-    return c * init_term + forward_term, t_star
+    return c * init_dist + forward_term, t_star
+
+
+def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_min, needed=None, exhaustive=False):
+    """V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can change the matching of Eq. (hgg), and
+    ``v_min`` elsewhere (``exhaustive=True``: everywhere, the reference the reductions are tested
+    against).  ``init_cost`` (N, K) is Eq. (hgg_cost)'s weighted initial-state term; ``needed``
+    is how many rows of each target's column the matching can use (K when every trajectory is
+    one row; None: all).  The value term -value_scale * V lies in [0, B], B = -value_scale *
+    v_min, so every cost w_ij lies in [lower_ij, lower_ij + B], lower_ij = init_cost_ij + min_t
+    d_tj.  Three exact reductions:
+
+    * V depends on t only through phi_f(s_t) (through ``value_fn.goal_of(s_t)`` where a value
+      function reads more of the state): a run of states with the same goal coordinates (a
+      block or a door that did not move) is valued once.
+    * An optimal matching gives target j one of its ``needed`` cheapest rows: with a dearer one,
+      one of those would be free, and moving j to it would lower the total.  A pair whose lower
+      bound exceeds an upper bound on that needed-th cheapest cost never enters the matching.
+      The bound starts at lower + B and tightens once each pair's closest state is valued.
+    * In a pair that can enter it, a state whose distance exceeds the smallest cost term found
+      so far can never be the argmin of min_t.
+
+    Skipped states get ``v_min``, which can only raise costs that never enter the matching: the
+    total cost equals the full pass's, and so do the chosen (trajectory, t*) pairs when the
+    optimal matching is unique.  With sampled actions the skipped states still never enter the
+    matching, but a run of k equal goals now gets one estimate of V where the full pass drew k
+    and kept the most optimistic: unbiased instead of biased upwards, so costs are not
+    identical in distribution to the full pass's.  Returns the values (N, T) and the number of
+    states valued."""
+    n, t_max = mask.shape
+    if exhaustive:
+        values = np.full(mask.shape, v_min)
+        values[mask] = value_fn(states[:, 0], states, mask)
+        check_finite({"values": values}, "curriculum")
+        return values, int(mask.sum())
+    goals = getattr(value_fn, "goal_of", task.phi_f_of)(states)  # what V reads of s_t (phi_f, or all of it)
+    new_goal = np.ones(mask.shape, dtype=bool)
+    new_goal[:, 1:] = np.any(goals[:, 1:] != goals[:, :-1], axis=-1)
+    new_goal &= mask
+    run = np.cumsum(new_goal.ravel()).reshape(mask.shape) - 1  # run of equal goals -> one id
+    run_value = np.zeros(int(new_goal.sum()))
+    done = np.zeros(len(run_value), dtype=bool)
+    heads = np.flatnonzero(new_goal.ravel())  # the first state of every run, row-major
+
+    def value(selected):
+        todo = np.unique(run[selected])
+        todo = todo[~done[todo]]
+        if len(todo):
+            first = np.zeros(n * t_max, dtype=bool)
+            first[heads[todo]] = True
+            run_value[todo] = value_fn(states[:, 0], states, first.reshape(mask.shape))  # one batched pass
+            done[todo] = True
+            check_finite({"values": run_value[todo]}, "curriculum")
+
+    d = np.where(mask[:, :, None], dist, np.inf)
+    closest = d.argmin(axis=1)  # (N, K)
+    lower = init_cost + np.take_along_axis(d, closest[:, None, :], axis=1)[:, 0]  # the cost if V were 0
+    live = np.ones(lower.shape, dtype=bool)  # pairs (i, j) that can enter the matching
+
+    def keep_the_cheapest(upper):
+        if needed is not None and needed < n:
+            live[:] &= lower <= np.partition(np.where(live, upper, np.inf), needed - 1, axis=0)[needed - 1]
+
+    keep_the_cheapest(lower - value_scale * v_min)
+    at_closest = np.zeros(mask.shape, dtype=bool)
+    at_closest[np.nonzero(live)[0], closest[live]] = True
+    value(at_closest)
+    known = done[run] & mask
+    term = np.where(known[:, :, None], d - value_scale * run_value[run][:, :, None], np.inf)
+    bound = term.min(axis=1)  # (N, K): min_t of the cost term is at most this
+    keep_the_cheapest(init_cost + bound)
+    value(mask & ~known & ((d <= bound[:, None, :]) & live[:, None, :]).any(axis=2))
+    return np.where(mask & done[run], run_value[run], v_min), int(done.sum())
+
+
+def match_curriculum(task, states, mask, value_fn, target_inits, target_goals, c, value_scale, v_min,
+                     method="mcmf", exhaustive=False):
+    """Eq. (hgg): the K pool states, one per target, that minimise the total cost of Eq.
+    (hgg_cost) under Eq. (with_constraint) (each trajectory supplies at most one state).
+
+    With fewer distinct trajectories than targets the matching is infeasible; the pool is then
+    repeated, but only as often as needed (ceil(K / N) copies).  Returns the chosen trajectory
+    and t* per target, the total cost, and the fraction of pool states the value pass ran on."""
+    n, k = len(states), len(target_goals)
+    copies = max(1, math.ceil(k / n))
+    dist = goal_distances(task, states, target_goals)
+    init_dist = initial_state_distances(task, states, target_inits)
+    values, n_valued = pool_values(task, states, mask, value_fn, dist, c * init_dist, value_scale, v_min,
+                                   needed=k if copies == 1 else None, exhaustive=exhaustive)
+    cost, t_star = curriculum_cost(task, states, mask, values, target_inits, target_goals, c, value_scale, dist, init_dist)
+    row_traj = np.tile(np.arange(n), copies)
+    rows = min_cost_matching(cost[row_traj], method=method)
+    chosen = row_traj[rows]
+    return chosen, t_star[chosen, np.arange(k)], matching_cost(cost[row_traj], rows), n_valued / float(mask.sum())
 
 
 class BidirectionalCurriculum:
@@ -553,76 +616,105 @@ class BidirectionalCurriculum:
 
     def __init__(self, task, args: Args, initial_observations, target_goals, max_goal_distance, rng):
         self.task, self.args, self.rng = task, args, rng
-        # T*: rho_0,tar = rho_0 observations + noise (redrawn per update for the EARL tasks), rho_tar
+        # T*: rho_0,tar = rho_0 observations + noise (redrawn per update where the task says so), rho_tar
         self.initial_observations = initial_observations
         self.target_inits = task.noisy_initial_states(initial_observations, rng)
         self.target_goals = target_goals
         self.max_goal_distance = max_goal_distance
-        # Before the first update the goals sit near rho_0 (easy goals, as the released code):
+        # Before the first update the goals sit near rho_0, so the first attempts are easy:
         # phi(s0) + N(0, delta^2) on the used goal dims.
         self.forward_goals = self._jitter(task.phi_f_of(self.target_inits), "forward")
         self.auxiliary_goals = self._jitter(task.phi_a_of(self.target_inits), "auxiliary")
         self.value_scale = value_bias_scale(args.value_scaling, args.gamma, args.lipschitz_l, max_goal_distance)
-        self.last_choice = None  # (trajectory index, t*) per target, for inspection and tests
 
     def _jitter(self, goals, mode):
-        t = self.task
-        n = len(t.phi_f if mode == "forward" else t.phi_a)
-        std = np.zeros(t.goal_dim)
-        std[:n] = t.threshold(mode)
-        return t.clip_goal(goals + self.rng.normal(size=goals.shape) * std, mode)
+        task = self.task
+        std = np.zeros(task.goal_dim)
+        std[: len(task.phi_f if mode == "forward" else task.phi_a)] = task.threshold(mode)
+        return task.clip_goal(goals + self.rng.normal(size=goals.shape) * std, mode)
+
+    def state(self) -> dict:
+        return {key: getattr(self, key) for key in ("target_inits", "forward_goals", "auxiliary_goals")}
+
+    def load_state(self, state: dict) -> None:
+        for key, value in state.items():
+            setattr(self, key, value)
 
     def update(self, pool: TrajectoryPool, value_fn) -> dict:
-        """Re-choose the K forward and K auxiliary goals.  Returns what the scripts log:
-        the matching's total cost, ``forward_distance`` = mean_j ||g_f,j - g*_j|| / max_goal_distance and
-        ``auxiliary_distance`` = mean_j ||g_a,j - phi_a(s0*_j)|| / max_goal_distance (the average normalised
-        distance of the curriculum goals to their assigned targets, Fig. curriculum-visualize),
-        and the update's wall time."""
+        """Re-choose the K forward and K auxiliary goals.  Returns what the scripts log: the
+        matching's total cost, ``forward_distance`` = mean_j ||g_f,j - g*_j|| / max_goal_distance
+        and ``auxiliary_distance`` = mean_j ||g_a,j - phi_a(s0*_j)|| / max_goal_distance (how
+        far the curriculum goals are from their targets, Fig. curriculum-visualize), the
+        fraction of pool states valued, and the update's wall time."""
         t0 = time.perf_counter()
         task = self.task
-        if task.redraw_targets_each_update:  # EARL envs: rho_0,tar redrawn at every update
+        if task.redraw_targets_each_update:
             self.target_inits = task.noisy_initial_states(self.initial_observations, self.rng)
-        trajs = list(pool.trajectories)
-        if not trajs:  # nothing to match yet: use T* itself
+        if not len(pool):  # nothing to match yet: use T* itself
             self.forward_goals = self.target_goals.copy()
             self.auxiliary_goals = task.phi_a_of(self.target_inits)
             return {"update_seconds": time.perf_counter() - t0}
-        n, t_max = len(trajs), max(len(s) for s in trajs)
-        states = np.zeros((n, t_max, trajs[0].shape[1]))
-        mask = np.zeros((n, t_max), dtype=bool)
-        for i, s in enumerate(trajs):
-            states[i, : len(s)], mask[i, : len(s)] = s, True
-        states[~mask] = states[:, :1].repeat(t_max, axis=1)[~mask]  # pad with s_0: finite, masked out
-        # the value pass runs only where it can change the matching, once per run of equal goals
-        dist = goal_distances(task, states, self.target_goals)
-        values, n_valued = pool_values(task, states, mask, value_fn, dist, self.value_scale, -1.0 / (1.0 - self.args.gamma))
-        check_finite({"values": values}, "curriculum")
-        cost, t_star = curriculum_cost(task, states, mask, values, self.target_inits, self.target_goals,
-                                       self.args.curriculum_c, self.value_scale, dist)
-        # Eq. (with_constraint): each trajectory supplies at most one state.  With fewer distinct
-        # trajectories than targets the matching is infeasible; like the released code we then
-        # repeat the pool (here only as often as needed: ceil(K / N) copies).
-        k = len(self.target_goals)
-        copies = max(1, math.ceil(k / n))
-        row_traj = np.tile(np.arange(n), copies)
-        rows = min_cost_matching(cost[row_traj], method=self.args.matching_method)  # Eq. (hgg)
-        chosen = row_traj[rows]
-        t_chosen = t_star[chosen, np.arange(k)]
-        self.forward_goals = task.phi_f_of(states[chosen, t_chosen])  # phi_f(s_t*) of the matched trajectory
+        states, mask = pool.padded()
+        chosen, t_star, cost, valued_fraction = match_curriculum(
+            task, states, mask, value_fn, self.target_inits, self.target_goals, self.args.curriculum_c,
+            self.value_scale, -1.0 / (1.0 - self.args.gamma), self.args.matching_method)
+        self.forward_goals = task.phi_f_of(states[chosen, t_star])  # phi_f(s_t*) of the matched trajectory
         self.auxiliary_goals = task.phi_a_of(states[chosen, 0])  # phi_a(s_0): where that attempt started
-        self.last_choice = (chosen, t_chosen)
         return {
-            "cost": matching_cost(cost[row_traj], rows),
+            "cost": cost,
             "forward_distance": float(np.mean(task.goal_distance(self.forward_goals, self.target_goals)) / self.max_goal_distance),
             "auxiliary_distance": float(np.mean(task.goal_distance(
                 self.auxiliary_goals, task.phi_a_of(self.target_inits))) / self.max_goal_distance),
+            "valued_fraction": valued_fraction,
             "update_seconds": time.perf_counter() - t0,
-            "valued_fraction": n_valued / float(mask.sum()),  # of the pool states, those the value pass ran on
         }
 
     def sample(self, mode):
         goals = self.forward_goals if mode == "forward" else self.auxiliary_goals
         return self.task.noisy_goal(goals[self.rng.integers(len(goals))], mode, self.rng)
+
+
+def target_pairs(task, k, seed):
+    """T* = (rho_0,tar, rho_tar) before its noise: K initial observations drawn from rho_0 and K
+    target goals (K samples of the evaluation goals, fixed for the run, or the task's target list
+    repeated to K), and the largest rho_0-to-target distance, which normalises goal distances."""
+    init_obs, eval_goals = envs_reset_free.sample_initial_observations(task.env_id, k, seed=seed + 30_000)
+    target_goals = eval_goals if task.target_goals is None else task.target_goal_set(seed)[np.arange(k) % len(task.target_goals)]
+    max_goal_distance = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], target_goals[None]).max())
+    return init_obs, target_goals, max_goal_distance
+
+
+class TaskGoals:
+    """The goal source without the bidirectional curriculum (IBC w/o bidirectional, naive RL):
+    forward goals from the task's own training goals, auxiliary goals phi_a of a rho_0,tar state."""
+
+    def __init__(self, task, env, initial_observations, rng):
+        self.task, self.env, self.rng = task, env, rng
+        self.target_inits = task.noisy_initial_states(initial_observations, rng)
+
+    def state(self) -> dict:
+        return {"target_inits": self.target_inits}
+
+    def load_state(self, state: dict) -> None:
+        self.target_inits = state["target_inits"]
+
+    def sample(self, mode):
+        if mode == "forward":
+            return self.env.sample_task_goal()
+        return self.task.phi_a_of(self.target_inits[self.rng.integers(len(self.target_inits))])
+
+
+def draw_goal(task, goals, mode, obs, goal_draws, task_goal):
+    """Algorithm 1, line 4: the goal of the next attempt from ``goals`` (the curriculum or
+    TaskGoals), redrawn while it is already satisfied at the current state, since a goal reached
+    before the attempt starts teaches nothing.  After ``goal_draws`` satisfied draws a forward
+    attempt takes ``task_goal()`` (the task's own goal), an auxiliary one keeps the last draw."""
+    achieved = task.phi(obs["observation"], mode)
+    for _ in range(max(1, goal_draws)):
+        goal = goals.sample(mode)
+        if not task.is_success(achieved, goal, mode):
+            return goal
+    return task_goal() if mode == "forward" else goal
 
 
 def make_value_fn(agent: CLearningAgent, task, num_samples, gamma, goal_of, chunk=512):
@@ -653,8 +745,8 @@ def make_value_fn(agent: CLearningAgent, task, num_samples, gamma, goal_of, chun
             act, _ = Actor.squash(mu, log_std, eps)  # (M, B, A)
             with torch.autocast(**agent.autocast):
                 logit = agent.critic.forward_many_actions(xb, act).float().min(dim=0).values  # (M, B)
-            c = torch.sigmoid(logit).mean(0)
-            out[a:a + chunk] = (-(1.0 - c) / (1.0 - gamma)).cpu().numpy()
+            classifier = torch.sigmoid(logit).mean(0)
+            out[a:a + chunk] = (-(1.0 - classifier) / (1.0 - gamma)).cpu().numpy()
         return out
 
     value_fn.goal_of = goal_of  # what the value reads of s_t: pool_values groups states on it
@@ -734,20 +826,6 @@ def train(args: Args, env=None, eval_env=None):
     run_dir = os.path.join("runs", run_name)
     resume_path = latest_checkpoint(run_dir)
     resume_step = checkpoint_step(resume_path) if resume_path else 0
-    from torch.utils.tensorboard import SummaryWriter
-
-    if args.track:
-        import wandb
-
-        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                   config=vars(args), name=run_name, save_code=True)
-    # a resumed run drops whatever the killed one logged after its checkpoint (no duplicate points)
-    writer = SummaryWriter(run_dir, purge_step=resume_step if resume_path else None)
-    if not resume_path:
-        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
-        with open(os.path.join(run_dir, "run_config.json"), "w") as f:  # what a resume is checked against
-            json.dump(asdict(args), f, indent=1)
-
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -760,7 +838,6 @@ def train(args: Args, env=None, eval_env=None):
         env = (envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env)(args.env_id, seed=args.seed)
     if args.capture_video:
         os.environ.setdefault("MUJOCO_GL", "egl")
-        os.makedirs(f"videos/{run_name}", exist_ok=True)
     if eval_env is None:  # rendering never changes the simulation, so a video changes no logged number
         eval_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 10_000,
                                                  render_mode="rgb_array" if args.capture_video else None)
@@ -774,155 +851,54 @@ def train(args: Args, env=None, eval_env=None):
     buffers = {m: CLearningReplayBuffer(args.buffer_size, task.observation_dim, goal_dim, act_dim,
                                         args.relabel_next_prob, rng) for m in modes}
 
-    # ---- T* = (rho_0,tar, rho_tar): K target pairs ------------------------------------------------
-    k = args.num_curriculum_goals
-    init_obs, eval_goals = envs_reset_free.sample_initial_observations(args.env_id, k, seed=args.seed + 30_000)
-    if task.target_goals is None:
-        target_goals = eval_goals  # K samples of the evaluation goal distribution, fixed for the run
-    else:
-        target_goals = task.target_goal_set(args.seed)
-        target_goals = target_goals[np.arange(k) % len(target_goals)]
-    max_goal_distance = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], target_goals[None]).max())
-    curriculum = BidirectionalCurriculum(task, args, init_obs, target_goals, max_goal_distance, rng)
+    # ---- T* = (rho_0,tar, rho_tar), and where the goals of Algorithm 1, line 4 come from --------
+    init_obs, target_goals, max_goal_distance = target_pairs(task, args.num_curriculum_goals, args.seed)
+    if args.curriculum and not args.oracle:
+        goals = BidirectionalCurriculum(task, args, init_obs, target_goals, max_goal_distance, rng)
+    else:  # the oracle's goals come with each env.reset(); these serve only --no-curriculum
+        goals = TaskGoals(task, env, init_obs, rng)
     pool = TrajectoryPool(args.curriculum_pool_size, task)
     view = goal_space_view(task, args.goal_space, init_obs[0])
     value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma,
                              (lambda states: states) if args.goal_space == "state" else task.phi_f_of)
-
-    def draw_goal(mode, obs):
-        """A goal for the next attempt, redrawn while it is already satisfied at the current state
-        (a goal reached before the attempt starts teaches nothing): forward goals fall back to the task's own goal after
-        ``goal_draws`` satisfied draws, auxiliary goals keep the last draw."""
-        achieved = task.phi(obs["observation"], mode)
-        for _ in range(max(1, args.goal_draws)):
-            if mode == "forward":
-                goal = curriculum.sample(mode) if args.curriculum else env.sample_task_goal()
-            else:
-                goal = curriculum.sample(mode) if args.curriculum else \
-                    task.phi_a_of(curriculum.target_inits[rng.integers(len(curriculum.target_inits))])
-            if not task.is_success(achieved, goal, mode):
-                return goal
-        return env.sample_task_goal() if mode == "forward" else goal
 
     # The oracle trains episodically on the evaluation task itself, so its attempts are the
     # evaluation episodes (eval horizon); reset-free attempts last the task's attempt length.
     attempt_length = task.eval_horizon if args.oracle else task.attempt_length
 
     # ---- state of the loop ------------------------------------------------------------------
-    stats = {"evaluations": [], "curriculum_updates": 0, "attempts": []}
-    recent_modes = collections.deque(maxlen=1000)  # 1 = auxiliary attempt (Fig. fb-ratio)
-    recent_forward_success = collections.deque(maxlen=100)
     deployed_policy_metric = 0.0  # Eq. (arl) with J = success rate, J(pi*) = 1
     last_eval_step, eval_success = 0, float("nan")
     n_forward = 0  # finished forward attempts
-    update_phase_start = None
     losses = {}
-    start_time = time.time()
-    eval_csv = open_eval_csv(os.path.join(run_dir, "eval.csv"), "step,wall_seconds,success_rate,return,deployed_policy_metric,auxiliary_ratio,normalized_distance",
-                             resume_step)  # one row per evaluation
-    last_log = (0, start_time)  # (step, time) of the last progress line, for the recent SPS and ETA
+    log = RunLog(args, run_dir, resume_step, total_timesteps, ["success_rate", "return", "deployed_policy_metric", "auxiliary_ratio", "normalized_distance"])
 
     # Algorithm 1, line 2: s ~ rho_0 by env.reset(), once; O = {f}.  Line 4 for the first attempt:
     # its curriculum goal.
     obs, _ = env.reset(seed=args.seed)
     mode = "forward"
     if not args.oracle:
-        obs = env.set_goal(draw_goal(mode, obs), mode)
-    attempt = collections.defaultdict(list)
-    attempt["states"].append(obs["observation"])
+        obs = env.set_goal(draw_goal(task, goals, mode, obs, args.goal_draws, env.sample_task_goal), mode)
+    attempt = collections.defaultdict(list)  # the transitions of the attempt in progress
 
+    # ---- bookkeeping (skip on a first read): resume, checkpoints, signals -------------------
     if resume_path:  # continue exactly where the checkpoint left off
-        ckpt = load_checkpoint(resume_path)  # (check_resume has already read it)
-        for m, state in ckpt["torch"]["agents"].items():
-            agents[m].load_checkpoint_state(state)
-        losses = ckpt["torch"]["losses"]
-        torch.set_rng_state(ckpt["torch"]["torch_rng"])
-        if device.type == "cuda" and ckpt["torch"]["cuda_rng"]:
-            torch.cuda.set_rng_state_all(ckpt["torch"]["cuda_rng"])
-        plain = ckpt["plain"]
-        for m, state in plain["buffers"].items():
-            buffers[m].load_state(state)
-        pool.trajectories.extend(plain["pool"])
-        for key, value in plain["curriculum"].items():
-            setattr(curriculum, key, value)
-        env.set_state(plain["env"])
-        eval_env.set_state(plain["eval_env"])
-        rng.bit_generator.state = plain["rng"]
-        random.setstate(plain["python_random"])
-        np.random.set_state(plain["numpy_random"])
-        loop = plain["loop"]
+        loop, losses = restore_checkpoint(resume_path, agents, buffers, pool, goals, env, eval_env, rng)
         mode, obs, n_forward = loop["mode"], loop["obs"], loop["n_forward"]
         attempt = collections.defaultdict(list, {k: list(v) for k, v in loop["attempt"].items()})
-        recent_modes.extend(loop["recent_modes"])
-        recent_forward_success.extend(loop["recent_forward_success"])
         deployed_policy_metric, last_eval_step, eval_success = (loop["deployed_policy_metric"], loop["last_eval_step"],
                                                                 loop["eval_success"])
-        stats = loop["stats"]
-        start_time = time.time() - loop["elapsed"]
-        last_log = (resume_step, time.time())
+        log.load_state(loop["log"])
         print(f"resuming {run_dir} from step {resume_step} ({os.path.basename(resume_path)})", flush=True)
 
     def save_checkpoint(next_step):
-        """Everything the loop needs to continue at ``next_step`` as if nothing happened."""
-        for m, a in agents.items():  # a checkpoint is always a good one to go back to
-            check_finite({"actor": torch.cat([p.detach().flatten() for p in a.actor.parameters()]),
-                          "critic": torch.cat([p.detach().flatten() for p in a.critic.parameters()])},
-                         f"{m} agent's weights")
-        ckpt = {"step": next_step, "args": asdict(args), "torch": {
-            "agents": {m: a.checkpoint_state() for m, a in agents.items()}, "losses": losses,
-            "torch_rng": torch.get_rng_state(),
-            "cuda_rng": torch.cuda.get_rng_state_all() if device.type == "cuda" else []}}
-        ckpt["plain"] = to_plain({
-            "buffers": {m: b.state() for m, b in buffers.items()}, "pool": list(pool.trajectories),
-            "curriculum": {k: getattr(curriculum, k) for k in ("target_inits", "forward_goals", "auxiliary_goals")},
-            "env": env.get_state(), "eval_env": eval_env.get_state(), "rng": rng.bit_generator.state,
-            "python_random": random.getstate(), "numpy_random": np.random.get_state(),
-            "loop": {"mode": mode, "obs": obs, "n_forward": n_forward, "attempt": {k: np.asarray(v) for k, v in attempt.items()},
-                     "recent_modes": list(recent_modes), "recent_forward_success": list(recent_forward_success),
-                     "deployed_policy_metric": deployed_policy_metric, "last_eval_step": last_eval_step,
-                     "eval_success": eval_success, "stats": stats, "elapsed": time.time() - start_time}})
-        return write_checkpoint(run_dir, next_step, ckpt)
+        loop = {"mode": mode, "obs": obs, "n_forward": n_forward, "attempt": {k: np.asarray(v) for k, v in attempt.items()},
+                "deployed_policy_metric": deployed_policy_metric, "last_eval_step": last_eval_step,
+                "eval_success": eval_success, "log": log.state()}
+        return write_checkpoint(run_dir, next_step, make_checkpoint(args, next_step, agents, buffers, pool, goals, env,
+                                                                    eval_env, rng, losses, loop))
 
-    def log_eval(step):
-        nonlocal deployed_policy_metric, last_eval_step, eval_success
-        success, ret, distance, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes,
-                                                  args.capture_video, view)
-        # Eq. (arl): the policy deployed during (last_eval_step, step] is the one evaluated at
-        # last_eval_step, so that interval is charged 1 - (the previous evaluation's success).
-        if step > last_eval_step:
-            deployed_policy_metric += (1.0 - eval_success) * (step - last_eval_step)
-        last_eval_step, eval_success = step, success
-        aux_ratio = float(np.mean(recent_modes)) if recent_modes else 0.0  # over the last 1000 attempts
-        eval_csv.write(f"{step},{time.time() - start_time:.1f},{success:.6g},{ret:.6g},{deployed_policy_metric:.6g},"
-                       f"{aux_ratio:.6g},{distance:.6g}\n")
-        eval_csv.flush()
-        writer.add_scalar("eval/success_rate", success, step)
-        writer.add_scalar("eval/return", ret, step)
-        writer.add_scalar("eval/deployed_policy_metric", deployed_policy_metric, step)
-        writer.add_scalar("eval/normalized_distance", distance, step)
-        stats["evaluations"].append((step, success, ret, distance))
-        if frames:
-            import imageio
-
-            imageio.mimsave(f"videos/{run_name}/eval_step{step}.mp4", frames, fps=25)
-        print(f"[eval] step {step:>9d} | success {success:.2f} | normalized distance {distance:.3f} | "
-              f"D(A) {deployed_policy_metric:.0f}",
-              flush=True)
-
-    # SIGINT, SIGTERM (timeout, docker stop, schedulers) and SIGUSR1/SIGUSR2 (schedulers' warnings) end
-    # the run after the current step: the model is saved and the logs are closed, then main exits
-    # with 128 + the signal number.  A second SIGINT stops at once.
-    stop = {"signal": None}
-
-    def request_stop(signum, frame):
-        if stop["signal"] == signal.SIGINT and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        stop["signal"] = signum
-
-    handled = [signal.SIGINT, signal.SIGTERM] + [getattr(signal, n) for n in ("SIGUSR1", "SIGUSR2") if hasattr(signal, n)]
-    previous_handlers = {}
-    if threading.current_thread() is threading.main_thread():
-        previous_handlers = {sig: signal.signal(sig, request_stop) for sig in handled}
+    stop = StopSignals()
     global_step, next_step, last_checkpoint, diverged = resume_step, resume_step, None, None
     try:
         # Algorithm 1, lines 3 and 5 in one loop over env steps: an attempt (line 5's inner loop)
@@ -930,22 +906,35 @@ def train(args: Args, env=None, eval_env=None):
         # departures from the paper's order: the update (line 9) runs before env.step, on the
         # transitions stored so far, and transitions enter the buffer (line 8) when their attempt
         # ends, so that HER can relabel them with the attempt's later states.
-        for global_step in range(resume_step, total_timesteps):
-            if stop["signal"] is not None:
+        for global_step in range(resume_step, total_timesteps + 1):  # the last pass only evaluates
+            final = global_step == total_timesteps
+            if (final or stop.received is not None) and args.checkpoint_frequency and (
+                    last_checkpoint is None or checkpoint_step(last_checkpoint) != global_step):
+                last_checkpoint = save_checkpoint(global_step)  # a stopped run resumes here, a finished one extends
+            if stop.received is not None:
                 break
-            if global_step % args.eval_frequency == 0:
-                log_eval(global_step)
-            if global_step == args.learning_starts:
-                update_phase_start = (global_step, time.time())
+            if global_step % args.eval_frequency == 0 or final:
+                # ---- evaluation of the deployed (forward) policy --------------------------------
+                success, ret, distance, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes,
+                                                          args.capture_video, view)
+                # Eq. (arl): the policy deployed during (last_eval_step, global_step] is the one
+                # evaluated at last_eval_step, so that interval is charged 1 - its success.
+                if global_step > last_eval_step:
+                    deployed_policy_metric += (1.0 - eval_success) * (global_step - last_eval_step)
+                last_eval_step, eval_success = global_step, success
+                log.evaluation(global_step, {"success_rate": success, "return": ret, "normalized_distance": distance,
+                                             "deployed_policy_metric": deployed_policy_metric}, frames)
+            if final:
+                break
             agent, buffer = agents[mode], buffers[mode]
 
             # ---- line 6: act; line 9: update only the acting agent (one gradient step per env step)
             seen = view(obs, mode)
-            x = agent_input(seen)
+            policy_input = agent_input(seen)
             if global_step < args.random_steps:
                 action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
             else:
-                action = agent.act(x, deterministic=False)
+                action = agent.act(policy_input, deterministic=False)
             if global_step >= args.learning_starts and len(buffer) > 0:
                 new_losses = agent.update(buffer.sample(args.batch_size), global_step)
                 check_finite(new_losses, f"{mode} agent's")
@@ -956,7 +945,6 @@ def train(args: Args, env=None, eval_env=None):
                                ("action", action), ("next_obs", next_obs["observation"]),
                                ("next_ag", view(next_obs, mode)["achieved_goal"])):
                 attempt[key].append(value)
-            attempt["states"].append(next_obs["observation"])
             obs = next_obs  # line 10: s <- s'
 
             # ---- attempt boundary: success or attempt length (the env never ends one itself) ---
@@ -966,13 +954,11 @@ def train(args: Args, env=None, eval_env=None):
             if succeeded or len(attempt["action"]) >= attempt_length or truncated or terminated:
                 buffer.add_attempt(  # line 8, for the whole attempt
                     *(np.asarray(attempt[k]) for k in ("obs", "ag", "action", "next_obs", "next_ag")))
-                recent_modes.append(mode == "auxiliary")
-                stats["attempts"].append((mode, succeeded, len(attempt["action"])))
+                log.attempt(global_step + 1, mode, succeeded, len(attempt["action"]))
                 if mode == "forward":
                     n_forward += 1
-                    recent_forward_success.append(succeeded)
                     if args.curriculum and not args.oracle:  # the pool is read only by curriculum updates
-                        pool.add(np.asarray(attempt["states"]))
+                        pool.add(np.concatenate([attempt["obs"][:1], attempt["next_obs"]]))  # s_0 ... s_T
 
                 if args.oracle or hard_reset:
                     # a true reset: the oracle before every attempt; reset-free runs only at the
@@ -982,73 +968,204 @@ def train(args: Args, env=None, eval_env=None):
                 else:
                     # Algorithm 1, lines 12-14: update T-hat by solving Eq. (hgg) once every N forward attempts
                     if args.curriculum and mode == "forward" and n_forward % args.curriculum_update_frequency == 0:
-                        curriculum_stats = curriculum.update(pool, value_fn)
-                        stats["curriculum_updates"] += 1
-                        for key, value in curriculum_stats.items():
-                            writer.add_scalar(f"curriculum/{key}", value, global_step)
-                        writer.add_image("curriculum/goals", goals_image(task, curriculum), global_step, dataformats="HWC")
+                        log.curriculum(global_step, goals.update(pool, value_fn), goals_image(task, goals))
                     # Algorithm 1, lines 15-17: the switching rule; then line 4: the next curriculum goal
                     mode = next_mode(mode, succeeded, "auxiliary" in agents, args.always_auxiliary)
-                    obs = env.set_goal(draw_goal(mode, obs), mode)
+                    obs = env.set_goal(draw_goal(task, goals, mode, obs, args.goal_draws, env.sample_task_goal), mode)
                 attempt = collections.defaultdict(list)
-                attempt["states"].append(obs["observation"])
 
-            # ---- logging and checkpoints ------------------------------------------------------
+            # ---- bookkeeping: checkpoints and the progress line -------------------------------
             step = next_step = global_step + 1
             if args.checkpoint_frequency and step % args.checkpoint_frequency == 0:
                 last_checkpoint = save_checkpoint(step)
             if step % args.log_frequency == 0:
-                sps = int(step / (time.time() - start_time))
-                writer.add_scalar("charts/SPS", sps, step)
-                aux_ratio = float(np.mean(recent_modes)) if recent_modes else 0.0
-                fwd_success = float(np.mean(recent_forward_success)) if recent_forward_success else 0.0
-                writer.add_scalar("charts/auxiliary_episode_ratio", aux_ratio, step)
-                writer.add_scalar("charts/forward_attempt_success", fwd_success, step)
-                for m, ls in losses.items():
-                    for key, value in ls.items():
-                        writer.add_scalar(f"losses/{m}_{key}", float(value), step)
-                now = time.time()
-                recent_sps = (step - last_log[0]) / max(now - last_log[1], 1e-9)
-                last_log = (step, now)
-                eta = format_duration((total_timesteps - step) / max(recent_sps, 1e-9))
-                print(f"step {step:>9d}/{total_timesteps} | SPS {sps:5d} | ETA {eta} | eval success {eval_success:.2f} | "
-                      f"forward attempt success {fwd_success:.2f} | auxiliary ratio {aux_ratio:.2f}", flush=True)
-        if args.checkpoint_frequency and (last_checkpoint is None or checkpoint_step(last_checkpoint) != next_step):
-            last_checkpoint = save_checkpoint(next_step)  # before the final evaluation: a longer run resumes here
-        if stop["signal"] is None:
-            global_step = total_timesteps
-            log_eval(total_timesteps)
+                log.progress(step, losses, eval_success)
     except Diverged as err:
         # no evaluation is ever recorded from a non-finite policy, and no NaN model is saved
         diverged = f"diverged at step {global_step} ({err} not finite)"
     finally:
         if args.save_model and diverged is None:
-            path = os.path.join(run_dir, f"{args.exp_name}.cleanrl_model")
-            torch.save({m: a.state_dict() for m, a in agents.items()} | {"args": asdict(args)}, path + ".tmp")
-            os.replace(path + ".tmp", path)  # a second signal during the save never tears the model
-            print(f"model saved to {path}", flush=True)
-        for sig, handler in previous_handlers.items():
-            signal.signal(sig, handler)
-        writer.close()
-        eval_csv.close()
+            save_model(run_dir, args, agents)
+        stop.restore()
+        log.close()
         env.close()
         eval_env.close()
-    stats["run_name"] = run_name
     if diverged is not None:
         good = latest_checkpoint(run_dir)
         raise Diverged(f"{diverged}; " + (f"last good checkpoint: {good}" if good else f"no checkpoint to go back to in {run_dir}"))
-    if stop["signal"] is not None:
-        stats["stopped_by"] = int(stop["signal"])
-        print(f"stopped by {signal.Signals(stop['signal']).name} at step {next_step}: logs closed"
+    if stop.received is not None:
+        stop.report(next_step, last_checkpoint, args, run_name)
+    return {"run_dir": run_dir, "stopped_by": stop.received and int(stop.received)}
+
+
+# =============================================================================================
+# Run logs, signals and checkpoints (bookkeeping: skip on a first read)
+# =============================================================================================
+class RunLog:
+    """What a run writes for its user: tensorboard (and wandb with --track), ``eval.csv`` (one
+    row per evaluation), ``attempts.csv`` (one row per attempt, at the step it ended), videos,
+    and the progress line with SPS and ETA.  It also keeps the statistics those report over the
+    recent attempts.  A resumed run drops whatever the killed one logged after its checkpoint."""
+
+    def __init__(self, args, run_dir, resume_step, total_timesteps, eval_columns):
+        from torch.utils.tensorboard import SummaryWriter
+
+        run_name = os.path.basename(run_dir)
+        if args.track:
+            import wandb
+
+            wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                       config=vars(args), name=run_name, save_code=True)
+        self.writer = SummaryWriter(run_dir, purge_step=resume_step or None)
+        if not resume_step:
+            self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
+            with open(os.path.join(run_dir, "run_config.json"), "w") as f:  # what a resume is checked against
+                json.dump(asdict(args), f, indent=1)
+        self.video_dir = f"videos/{run_name}" if args.capture_video else None
+        if self.video_dir:
+            os.makedirs(self.video_dir, exist_ok=True)
+        self.eval_columns = ["step", "wall_seconds"] + list(eval_columns)
+        self.eval_csv = open_csv(os.path.join(run_dir, "eval.csv"), ",".join(self.eval_columns), resume_step)
+        self.attempts_csv = open_csv(os.path.join(run_dir, "attempts.csv"), "step,mode,succeeded,length", resume_step + 1)
+        self.total_timesteps = total_timesteps
+        self.start_time = time.time()
+        self.last_log = (resume_step, self.start_time)  # the last progress line, for the recent SPS and ETA
+        self.recent_modes = collections.deque(maxlen=1000)  # 1 = auxiliary attempt (Fig. fb-ratio)
+        self.recent_forward_success = collections.deque(maxlen=100)
+
+    def state(self) -> dict:
+        return {"recent_modes": list(self.recent_modes), "recent_forward_success": list(self.recent_forward_success),
+                "elapsed": time.time() - self.start_time}
+
+    def load_state(self, state: dict) -> None:
+        self.recent_modes.extend(state["recent_modes"])
+        self.recent_forward_success.extend(state["recent_forward_success"])
+        self.start_time = time.time() - state["elapsed"]
+
+    def auxiliary_ratio(self) -> float:
+        return float(np.mean(self.recent_modes)) if self.recent_modes else 0.0
+
+    def attempt(self, step, mode, succeeded, length):
+        self.recent_modes.append(mode == "auxiliary")
+        if mode == "forward":
+            self.recent_forward_success.append(succeeded)
+        self.attempts_csv.write(f"{step},{mode},{int(succeeded)},{length}\n")
+
+    def evaluation(self, step, metrics: dict, frames):
+        """One eval.csv row (plus the auxiliary ratio over the last 1000 attempts), eval/* in
+        tensorboard, the video of the first episode, and an [eval] line."""
+        values = dict(metrics, auxiliary_ratio=self.auxiliary_ratio())
+        self.eval_csv.write(",".join([str(step), f"{time.time() - self.start_time:.1f}"]
+                                     + [f"{values[c]:.6g}" for c in self.eval_columns[2:]]) + "\n")
+        self.eval_csv.flush()
+        for key, value in metrics.items():
+            self.writer.add_scalar(f"eval/{key}", value, step)
+        if frames:
+            import imageio
+
+            imageio.mimsave(f"{self.video_dir}/eval_step{step}.mp4", frames, fps=25)
+        shown = {"success_rate": ("success", ".2f"), "return": ("return", "7.2f"),
+                 "normalized_distance": ("normalized distance", ".3f"), "deployed_policy_metric": ("D(A)", ".0f")}
+        print(f"[eval] step {step:>9d} | " + " | ".join(f"{shown[k][0]} {v:{shown[k][1]}}" for k, v in metrics.items()), flush=True)
+
+    def curriculum(self, step, stats: dict, image):
+        for key, value in stats.items():
+            self.writer.add_scalar(f"curriculum/{key}", value, step)
+        self.writer.add_image("curriculum/goals", image, step, dataformats="HWC")
+
+    def progress(self, step, losses: dict, eval_success):
+        sps = int(step / (time.time() - self.start_time))
+        fwd_success = float(np.mean(self.recent_forward_success)) if self.recent_forward_success else 0.0
+        self.writer.add_scalar("charts/SPS", sps, step)
+        self.writer.add_scalar("charts/auxiliary_episode_ratio", self.auxiliary_ratio(), step)
+        self.writer.add_scalar("charts/forward_attempt_success", fwd_success, step)
+        for m, ls in losses.items():
+            for key, value in ls.items():
+                self.writer.add_scalar(f"losses/{m}_{key}", float(value), step)
+        now = time.time()
+        recent_sps = (step - self.last_log[0]) / max(now - self.last_log[1], 1e-9)
+        self.last_log = (step, now)
+        eta = format_duration((self.total_timesteps - step) / max(recent_sps, 1e-9))
+        print(f"step {step:>9d}/{self.total_timesteps} | SPS {sps:5d} | ETA {eta} | eval success {eval_success:.2f} | "
+              f"forward attempt success {fwd_success:.2f} | auxiliary ratio {self.auxiliary_ratio():.2f}", flush=True)
+
+    def close(self):
+        self.writer.close()
+        self.eval_csv.close()
+        self.attempts_csv.close()
+
+
+class StopSignals:
+    """SIGINT, SIGTERM (timeouts, docker stop, schedulers) and SIGUSR1/SIGUSR2 (schedulers'
+    warnings) end the run after the current step: the model is saved and the logs are closed,
+    then main exits with 128 + the signal number.  A second SIGINT stops at once.  ``received``
+    is the first signal's number (None: none yet)."""
+
+    def __init__(self):
+        self.received, self.previous = None, {}
+        handled = [signal.SIGINT, signal.SIGTERM] + [getattr(signal, n) for n in ("SIGUSR1", "SIGUSR2") if hasattr(signal, n)]
+        if threading.current_thread() is threading.main_thread():  # signals reach the main thread only
+            self.previous = {sig: signal.signal(sig, self._handle) for sig in handled}
+
+    def _handle(self, signum, frame):
+        if self.received == signal.SIGINT and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.received = signum
+
+    def restore(self):
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+    def report(self, step, last_checkpoint, args, run_name):
+        print(f"stopped by {signal.Signals(self.received).name} at step {step}: logs closed"
               + (", model saved" if args.save_model else "")
               + (f", checkpoint {last_checkpoint} (" + ("run the same command to resume)" if args.run_name else
                                                            f"resume with --run-name {run_name})") if last_checkpoint else ""),
               flush=True)
-    if update_phase_start is not None:  # env steps per second once every step also updates
-        stats["update_phase_sps"] = (total_timesteps - update_phase_start[0]) / (time.time() - update_phase_start[1])
-    stats["losses"] = {m: {key: float(v) for key, v in ls.items()} for m, ls in losses.items()}
-    stats["deployed_policy_metric"] = deployed_policy_metric
-    return stats
+
+
+def save_model(run_dir, args, agents):
+    path = os.path.join(run_dir, f"{args.exp_name}.cleanrl_model")
+    torch.save({m: a.state_dict() for m, a in agents.items()} | {"args": asdict(args)}, path + ".tmp")
+    os.replace(path + ".tmp", path)  # a second signal during the save never tears the model
+    print(f"model saved to {path}", flush=True)
+
+
+def make_checkpoint(args, step, agents, buffers, pool, goals, env, eval_env, rng, losses, loop) -> dict:
+    """Everything the loop needs to continue at ``step`` as if nothing happened: tensors under
+    "torch", plain Python and numpy under "plain" (so that torch.load(weights_only=True) reads it)."""
+    for m, a in agents.items():  # a checkpoint is always a good one to go back to
+        check_finite({"actor": torch.cat([p.detach().flatten() for p in a.actor.parameters()]),
+                      "critic": torch.cat([p.detach().flatten() for p in a.critic.parameters()])}, f"{m} agent's weights")
+    on_cuda = agents["forward"].device.type == "cuda"
+    return {"step": step, "args": asdict(args),
+            "torch": {"agents": {m: a.checkpoint_state() for m, a in agents.items()}, "losses": losses,
+                      "torch_rng": torch.get_rng_state(), "cuda_rng": torch.cuda.get_rng_state_all() if on_cuda else []},
+            "plain": to_plain({"buffers": {m: b.state() for m, b in buffers.items()}, "pool": list(pool.trajectories),
+                               "goals": goals.state(), "env": env.get_state(), "eval_env": eval_env.get_state(),
+                               "rng": rng.bit_generator.state, "python_random": random.getstate(),
+                               "numpy_random": np.random.get_state(), "loop": loop})}
+
+
+def restore_checkpoint(path, agents, buffers, pool, goals, env, eval_env, rng):
+    """The inverse of make_checkpoint: restores every part in place; returns (loop, losses)."""
+    ckpt = load_checkpoint(path)
+    for m, state in ckpt["torch"]["agents"].items():
+        agents[m].load_checkpoint_state(state)
+    torch.set_rng_state(ckpt["torch"]["torch_rng"])
+    if agents["forward"].device.type == "cuda" and ckpt["torch"]["cuda_rng"]:
+        torch.cuda.set_rng_state_all(ckpt["torch"]["cuda_rng"])
+    plain = ckpt["plain"]
+    for m, state in plain["buffers"].items():
+        buffers[m].load_state(state)
+    pool.trajectories.extend(plain["pool"])
+    goals.load_state(plain["goals"])
+    env.set_state(plain["env"])
+    eval_env.set_state(plain["eval_env"])
+    rng.bit_generator.state = plain["rng"]
+    random.setstate(plain["python_random"])
+    np.random.set_state(plain["numpy_random"])
+    return plain["loop"], ckpt["torch"]["losses"]
 
 
 # =============================================================================================
@@ -1123,13 +1240,14 @@ def from_plain(x):
     return x
 
 
-def open_eval_csv(path: str, header: str, resume_step: int):
-    """The run's eval.csv, for appending.  A resumed run keeps the rows before its checkpoint and
-    drops those the killed run wrote after it, so no row is duplicated or missing."""
+def open_csv(path: str, header: str, keep_before: int):
+    """One of the run's csv logs, for appending.  A resumed run keeps the rows whose step is before
+    ``keep_before`` (what the checkpoint had logged) and drops those the killed run wrote after
+    it, so no row is duplicated or missing."""
     rows = []
-    if resume_step and os.path.exists(path):
+    if keep_before and os.path.exists(path):
         with open(path) as f:
-            rows = [line for line in f.read().splitlines()[1:] if line and int(line.split(",")[0]) < resume_step]
+            rows = [line for line in f.read().splitlines()[1:] if line and int(line.split(",")[0]) < keep_before]
     with open(path + ".tmp", "w") as f:  # a kill while rewriting never loses the rows
         f.write("\n".join([header] + rows) + "\n")
     os.replace(path + ".tmp", path)
@@ -1316,13 +1434,13 @@ def main(argv=None):
             print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
     try:
-        stats = train(args)
+        run = train(args)
     except Diverged as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(3)
-    if "stopped_by" in stats:
-        sys.exit(128 + stats["stopped_by"])
-    return stats
+    if run["stopped_by"]:
+        sys.exit(128 + run["stopped_by"])
+    return run
 
 
 if __name__ == "__main__":

@@ -12,11 +12,9 @@ The paper (Section 4.2, citing Ahuja et al. 1993) solves this with Minimum Cost 
 A maximum flow has value K (every target gets one trajectory); the cheapest such flow is the
 optimal matching.  Two interchangeable solvers are offered:
 
-``method="mcmf"``  our successive-shortest-path min-cost flow on exactly that graph, written to be
-                   read next to the paper: exact float costs (the authors' C program truncated
-                   them to multiples of 1e-6), node potentials (Johnson reweighting) so every
-                   shortest-path search is a Dijkstra search on non-negative reduced costs, and
-                   numpy for the relaxations.
+``method="mcmf"``  the textbook successive-shortest-path min-cost flow on exactly that graph, to
+                   be read next to the paper: exact float costs, node potentials so that every
+                   shortest-path search is a Dijkstra search on non-negative reduced costs.
 
 ``method="scipy"`` ``scipy.optimize.linear_sum_assignment`` on the same matrix.  A rectangular
                    linear assignment is the same optimisation problem, so both return the same
@@ -104,113 +102,48 @@ def _scipy_matching(cost: np.ndarray) -> np.ndarray:
 
 
 def _mcmf_matching(w: np.ndarray) -> np.ndarray:
-    """Successive shortest paths on source -> trajectories -> targets -> sink, unit capacities.
+    """Successive shortest paths with potentials on source -> targets -> trajectories -> sink.
 
-    State of the flow.  Because every edge has capacity 1 and flow is sent one unit at a time,
-    the flow is described completely by the matching: ``row_of[j]`` is the trajectory sending
-    its unit to target j (-1 if target j still has no flow into the sink), and ``matched_row[i]``
-    says whether trajectory i already carries a unit from the source.  The residual graph then
-    holds the edges
-
-        source -> i          cost 0          if trajectory i is free
-        i -> j               cost  w[i, j]   if i is not matched to j (and w[i, j] < inf)
-        j -> row_of[j]       cost -w[i, j]   the reverse of a used edge (undo an assignment)
-        j -> sink            cost 0          if target j is free
-
-    Each augmentation finds the cheapest source -> sink path in this residual graph and pushes
-    one unit along it; after K augmentations the flow is maximal (value K) and, by the
-    successive-shortest-path theorem, of minimum cost.
-
-    Potentials (Johnson reweighting).  Residual costs can be negative (reverse edges, negative
-    w), which Dijkstra cannot handle.  We keep a potential pi for every node and search with
-    reduced costs  c_pi(u, v) = c(u, v) + pi[u] - pi[v] >= 0.  Reduced and true path lengths
-    differ by pi[source] - pi[sink] only, so shortest paths are the same.  After each search,
-    pi[v] += min(dist[v], dist[sink]) keeps every residual reduced cost non-negative for the
-    next round, including the edges the augmentation reverses.
-
-    Speed.  Shortest paths have a fixed shape: source -> a free trajectory -> a target, then
-    zero or more (target -> its matched trajectory -> another target) hops, then -> sink.  So
-    the search runs over the K target nodes only, and the first hop (a minimum over all free
-    trajectories per target) is cached and refreshed only for targets whose cheapest free
-    trajectory was just used.  All relaxations are vectorised over targets with numpy.
-    """
+    Targets enter the flow one at a time.  Each round grows a shortest-path tree (Dijkstra) from
+    the new target through the residual graph -- forward along an unused edge target -> free or
+    matched trajectory, back from a matched trajectory to its target -- until it reaches a free
+    trajectory, then flips the path: one more unit of flow, every earlier target still matched.
+    Dijkstra needs non-negative edge costs, so it runs on reduced costs w[i, j] - u[j] - v[i]
+    with potentials u (targets) and v (trajectories); shifting the potentials by each settled
+    distance keeps every reduced cost >= 0.  After K rounds the flow is maximal and, by the
+    successive-shortest-path theorem, of minimum cost.  Column 0 below is a virtual trajectory
+    that holds the target being inserted; targets are 1..K and trajectories 1..N."""
     n, k = w.shape
-    cols = np.arange(k)
-    # -- potentials ------------------------------------------------------------------------
-    # pi_source = 0 throughout.  With no flow yet, the shortest distance to target j is
-    # min_i w[i, j]; using it as pi_col makes every reduced edge cost >= 0 from the start, even
-    # with negative costs.
-    pi_row = np.zeros(n)
-    if not np.isfinite(w).any(axis=0).all():
-        bad = np.flatnonzero(~np.isfinite(w).any(axis=0))
-        raise _infeasible(f"target column(s) {bad.tolist()} allow no trajectory")
-    pi_col = w.min(axis=0)
-    pi_sink = pi_col.min()
-    # -- flow (the matching) ---------------------------------------------------------------
-    row_of = np.full(k, -1, dtype=np.int64)  # target j -> trajectory sending flow into it
-    matched_row = np.zeros(n, dtype=bool)  # trajectory i already receives flow from the source
-    # -- first hop cache: the cheapest free trajectory of every target ----------------------
-    # reduced cost of source -> free i -> j is  (0 + 0 - pi_row[i]) + (w[i,j] + pi_row[i] - pi_col[j])
-    # = w[i, j] - pi_col[j]: the potential of a free row cancels, so the cheapest free row per
-    # target is simply the column minimum of w over free rows and does not change as pi moves.
-    w_free = w.copy()  # w with matched rows masked to +inf
-    best_free_row = w_free.argmin(axis=0)
-    best_free_w = w_free[best_free_row, cols]
-
-    for _ in range(k):  # one augmentation per unit of flow; K units make the flow maximal
-        # ---- Dijkstra over the targets, on reduced costs -----------------------------------
-        dist = best_free_w - pi_col  # first hop, source -> free trajectory -> target
-        via_row = best_free_row.copy()  # the trajectory each target is reached from
-        settled = np.zeros(k, dtype=bool)
-        dist_row = {}  # matched trajectories reached through their target's reverse edge
-        dist_sink, sink_from = np.inf, -1
-        while True:
-            j = int(np.argmin(np.where(settled, np.inf, dist)))
-            dj = dist[j]
-            if settled[j] or dj >= dist_sink:  # nothing left that could shorten the path to sink
+    cost = np.full((k + 1, n + 1), np.inf)
+    cost[1:, 1:] = w.T
+    u, v = np.zeros(k + 1), np.zeros(n + 1)  # potentials
+    target_of = np.zeros(n + 1, dtype=np.int64)  # target matched to each trajectory (0: free)
+    came_from = np.zeros(n + 1, dtype=np.int64)  # previous trajectory on the shortest path
+    for target in range(1, k + 1):
+        target_of[0], here = target, 0
+        dist = np.full(n + 1, np.inf)  # reduced distance of every trajectory from the new target
+        settled = np.zeros(n + 1, dtype=bool)
+        while True:  # Dijkstra, one settled trajectory per pass
+            settled[here] = True
+            j = target_of[here]  # the path continues from the target matched to `here`
+            through_j = cost[j] - u[j] - v
+            better = ~settled & (through_j < dist)
+            dist[better], came_from[better] = through_j[better], here
+            nearest = int(np.argmin(np.where(settled, np.inf, dist)))
+            delta = dist[nearest]
+            if not np.isfinite(delta):
+                raise _infeasible(f"only {target - 1} of {k} targets can be matched")
+            u[target_of[settled]] += delta  # shift the potentials: reduced costs stay >= 0
+            v[settled] -= delta
+            dist[~settled] -= delta
+            here = nearest
+            if target_of[here] == 0:  # a free trajectory: the path ends at the sink
                 break
-            settled[j] = True
-            r = row_of[j]
-            if r < 0:  # free target: edge j -> sink, reduced cost 0 + pi_col[j] - pi_sink
-                d = dj + pi_col[j] - pi_sink
-                if d < dist_sink:
-                    dist_sink, sink_from = d, j
-                continue
-            # matched target: the only way on is back along its used edge to trajectory r ...
-            dr = dj + (-w[r, j] + pi_col[j] - pi_row[r])
-            dist_row[r] = dr
-            # ... and from r forward to every other target (numpy relaxation over all targets)
-            cand = dr + w[r] + pi_row[r] - pi_col
-            better = (cand < dist) & ~settled
-            dist[better] = cand[better]
-            via_row[better] = r
-        if not np.isfinite(dist_sink):
-            raise _infeasible(f"only {int((row_of >= 0).sum())} of {k} targets can be matched")
-
-        # ---- update potentials: pi += min(dist, dist_sink) ---------------------------------
-        pi_col += np.minimum(dist, dist_sink)
-        free = ~matched_row
-        pi_row[free] += np.minimum(-pi_row[free], dist_sink)  # free row distance = 0 - pi_row
-        reached = np.zeros(n, dtype=bool)
-        for r, dr in dist_row.items():
-            pi_row[r] += min(dr, dist_sink)
-            reached[r] = True
-        pi_row[matched_row & ~reached] += dist_sink
-        pi_sink += dist_sink
-
-        # ---- augment one unit along the path, walking back from the sink -------------------
-        j = sink_from
-        while True:
-            r = int(via_row[j])
-            previous_target = int(np.flatnonzero(row_of == r)[0]) if matched_row[r] else -1
-            row_of[j] = r
-            if previous_target < 0:  # r was free: the path started source -> r
-                matched_row[r] = True
-                w_free[r] = np.inf
-                stale = best_free_row == r  # targets whose cheapest free trajectory was r
-                if stale.any():
-                    best_free_row[stale] = w_free[:, stale].argmin(axis=0)
-                    best_free_w[stale] = w_free[best_free_row[stale], cols[stale]]
-                break
-            j = previous_target  # r moves from previous_target to j; previous_target needs a new row
-    return row_of
+        while here:  # augment: every trajectory on the path takes its predecessor's target
+            previous = came_from[here]
+            target_of[here] = target_of[previous]
+            here = previous
+    rows = np.empty(k, dtype=np.int64)
+    matched = np.flatnonzero(target_of[1:]) + 1
+    rows[target_of[matched] - 1] = matched - 1
+    return rows

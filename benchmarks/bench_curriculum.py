@@ -15,21 +15,18 @@ precision, the value pass's share, and the fraction of pool states the value pas
 """
 
 import argparse
-import os
-import sys
 import time
 
 import numpy as np
 import torch
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import envs_reset_free as E  # noqa: E402
-import ibc_sac_continuous as S  # noqa: E402
+import envs_reset_free
+import ibc_sac_continuous
 
 
 def moving_pool(env_id, size, distinct, rng):
-    task = E.get_task(env_id)
-    env = E.make_env(env_id, seed=0)
+    task = envs_reset_free.get_task(env_id)
+    env = envs_reset_free.make_env(env_id, seed=0)
     env.reset()
     n_f = len(task.phi_f)
     attempts = []
@@ -54,25 +51,18 @@ def moving_pool(env_id, size, distinct, rng):
     return pool
 
 
-def full_pass(task, states, mask, value_fn, dist, value_scale, v_min):
-    """The value pass before the pruning: every pool state, duplicates included."""
-    values = np.zeros(mask.shape)
-    values[mask] = value_fn(states[:, 0], states, mask)
-    return values, int(mask.sum())
-
-
 def bench(env_id, samples, bf16, repeats, size, distinct, full=False):
-    task = E.get_task(env_id)
-    args = S.Args(env_id=env_id, bf16=bf16)
+    task = envs_reset_free.get_task(env_id)
+    args = ibc_sac_continuous.Args(env_id=env_id, bf16=bf16)
     rng = np.random.default_rng(0)
-    pool = S.TrajectoryPool(size, task)
+    pool = ibc_sac_continuous.TrajectoryPool(size, task)
     pool.trajectories.extend(moving_pool(env_id, size, distinct, rng))
     k = args.num_curriculum_goals
-    init_obs, goals = E.sample_initial_observations(env_id, k, seed=args.seed + 30_000)
+    init_obs, goals = envs_reset_free.sample_initial_observations(env_id, k, seed=args.seed + 30_000)
     tg = goals if task.target_goals is None else task.target_goal_set(args.seed)[np.arange(k) % len(task.target_goals)]
     max_goal_distance = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], tg[None]).max())
-    agent = S.SACAgent(task.observation_dim + 2 * task.goal_dim, task.action_dim, args, torch.device("cpu"))
-    value_fn = S.make_value_fn(agent, task, samples, args.gamma)
+    agent = ibc_sac_continuous.SACAgent(task.observation_dim + 2 * task.goal_dim, task.action_dim, args, torch.device("cpu"))
+    value_fn = ibc_sac_continuous.make_value_fn(agent, task, samples, args.gamma)
     timed = [0.0]  # value-pass seconds of the current update (it may call value_fn twice)
 
     def timed_value_fn(*xs):
@@ -84,23 +74,26 @@ def bench(env_id, samples, bf16, repeats, size, distinct, full=False):
     timed_value_fn.goal_of = value_fn.goal_of
 
     totals, fractions = [], []
-    pruned_pass = S.pool_values
-    if full:
-        S.pool_values = full_pass
     for _ in range(repeats):
-        cur = S.BidirectionalCurriculum(task, args, init_obs, tg, max_goal_distance, np.random.default_rng(1))
-        out = cur.update(pool, timed_value_fn)
+        cur = ibc_sac_continuous.BidirectionalCurriculum(task, args, init_obs, tg, max_goal_distance, np.random.default_rng(1))
+        if full:  # the value pass on every pool state: the reference the pruned pass is compared with
+            t0 = time.perf_counter()
+            states, mask = pool.padded()
+            ibc_sac_continuous.match_curriculum(task, states, mask, timed_value_fn, cur.target_inits, tg, args.curriculum_c,
+                               cur.value_scale, -1.0 / (1.0 - args.gamma), exhaustive=True)
+            out = {"update_seconds": time.perf_counter() - t0, "valued_fraction": 1.0}
+        else:
+            out = cur.update(pool, timed_value_fn)
         totals.append(out["update_seconds"])
         fractions.append(out["valued_fraction"])
         timed.append(0.0)
     timed.pop()
-    S.pool_values = pruned_pass
     return float(np.median(totals)), float(np.median(timed)) if timed else 0.0, float(np.median(fractions))
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env-ids", nargs="+", default=list(E.ALL_ENV_IDS), choices=E.ALL_ENV_IDS)
+    p.add_argument("--env-ids", nargs="+", default=list(envs_reset_free.ALL_ENV_IDS), choices=envs_reset_free.ALL_ENV_IDS)
     p.add_argument("--samples", type=int, nargs="+", default=[10, 1])
     p.add_argument("--bf16", choices=["off", "on", "both"], default="both")
     p.add_argument("--repeats", type=int, default=3)
@@ -126,7 +119,7 @@ def main():
             if a.compare_full:
                 total, _, _ = bench(env_id, m, False, 1, a.pool, a.distinct, full=True)  # one repeat: slow
                 cells += [f"{total:.2f} s", f"x{total / fp32:.1f}" if fp32 else "-"]
-            states = a.pool * (E.get_task(env_id).attempt_length + 1)
+            states = a.pool * (envs_reset_free.get_task(env_id).attempt_length + 1)
             print(f"| {env_id} | {states:,} | {m} | " + " | ".join(cells) + " |", flush=True)
 
 

@@ -1,31 +1,28 @@
 """Random-action steps/s of every reset-free training env (no resets inside the timed loop).
 
-    python benchmarks/bench_envs.py [--steps 3000] [--repeats 2]
+    python -m benchmarks.bench_envs [--steps 3000] [--repeats 2]
 
 Prints one line per env id: the best of ``--repeats`` runs of ``--steps`` uniformly random
 actions on ``make_env(env_id)``.
 """
 
 import argparse
-import os
-import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import envs_reset_free as E  # noqa: E402
+import envs_reset_free
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--env-ids", nargs="*", default=list(E.ALL_ENV_IDS))
+    p.add_argument("--env-ids", nargs="*", default=list(envs_reset_free.ALL_ENV_IDS))
     a = p.parse_args()
     print(f"{'env id':24s} {'steps/s':>10s}")
     for env_id in a.env_ids:
-        env = E.make_env(env_id, seed=0)
+        env = envs_reset_free.make_env(env_id, seed=0)
         env.reset()
         rng = np.random.default_rng(0)
         actions = rng.uniform(-1, 1, (a.steps, env.action_space.shape[0]))

@@ -1,20 +1,17 @@
 """Time matching.py's two solvers on the training shape (N=1000 trajectories x K=50 targets).
 
-    python benchmarks/bench_matching.py [--n 1000 --k 50 --trials 30]
+    python -m benchmarks.bench_matching [--n 1000 --k 50 --trials 30]
 
 Prints the median wall time of each method over random U[0,1) instances, and checks that both
 reach the same optimal total on every instance.
 """
 
 import argparse
-import os
-import sys
 import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from matching import METHODS, matching_cost, min_cost_matching  # noqa: E402
+from matching import METHODS, matching_cost, min_cost_matching
 
 
 def main():

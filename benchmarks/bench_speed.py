@@ -1,37 +1,39 @@
 """Training speed at the paper's sizes (512x3 MLPs, batch 512) on this machine.
 
-    python benchmarks/bench_speed.py [--env-id FetchPush] [--steps 600] [--bf16]
+    python -m benchmarks.bench_speed [--env-id FetchPush] [--steps 600] [--bf16]
 
 Runs, one after the other in this process, ``--steps`` environment steps *after* learning starts
 (one gradient step per env step) for:
 
 * ``ibc``       ibc_sac_continuous.py with its defaults (curriculum + switching, 2 agents);
 * ``naive``     the same script with --no-curriculum --no-auxiliary;
-* ``textbook``  the naive loop with a textbook SAC agent: two separate Q MLPs (no fused
-                ensemble), plain (unfused) Adam, Adam on log alpha, same update schedule;
 * ``ibc-bf16``, ``naive-bf16`` with --bf16 (when ``--bf16`` is given);
 * with ``--c-learning``: ibc_c_learning.py and ibc_sac_continuous.py (both IBC without the
   curriculum) at the same sizes, C-learning's defaults (2x256 MLPs, batch 256);
 
-and prints the env steps/s of each update phase plus the ratios the project tracks
-(IBC / naive, naive / textbook, bf16 speed-ups).  The evaluation and the curriculum are left on
+and prints the env steps/s of each update phase (read from the run's tensorboard log, as a user
+would: the SPS points' wall times from learning start to the end) plus the ratios the project
+tracks (IBC / naive, bf16 speed-ups).  ``textbook`` times the SAC update alone (no env): the
+script's ``SACAgent`` against a textbook one (two separate Q MLPs, unfused Adam, Adam on log
+alpha), interleaved, on the same random batches.  The evaluation and the curriculum are left on
 their default schedules; use ``--curriculum-update-frequency`` to stress the curriculum.
 """
 
 import argparse
 import math
 import os
-import sys
 import tempfile
+import time
+
+import numpy as np
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import envs_reset_free as E  # noqa: E402
-import ibc_c_learning as CL  # noqa: E402
-import ibc_sac_continuous as S  # noqa: E402
+import envs_reset_free
+import ibc_c_learning
+import ibc_sac_continuous
 
 
 class TextbookSACAgent:
@@ -39,7 +41,7 @@ class TextbookSACAgent:
 
     def __init__(self, in_dim, act_dim, args, device):
         self.args, self.device = args, device
-        self.actor = S.Actor(in_dim, act_dim, args.trunk_dim, args.actor_hidden_dim, args.actor_hidden_depth).to(device)
+        self.actor = ibc_sac_continuous.Actor(in_dim, act_dim, args.trunk_dim, args.actor_hidden_dim, args.actor_hidden_depth).to(device)
 
         def q_net():
             return nn.Sequential(nn.Linear(in_dim + act_dim, args.critic_hidden_dim), nn.ReLU(),
@@ -56,14 +58,6 @@ class TextbookSACAgent:
         self.a_opt = torch.optim.Adam([self.log_alpha], lr=args.learning_rate)
         self.target_entropy = -float(act_dim)
         self.num_updates = 0
-        self.autocast = dict(device_type=device.type, dtype=torch.bfloat16, enabled=False)
-        self.critic = self  # for make_value_fn (unused: the textbook run has no curriculum)
-
-    @torch.no_grad()
-    def act(self, x, deterministic):
-        mu, log_std = self.actor(torch.as_tensor(x, dtype=torch.float32).unsqueeze(0))
-        a = torch.tanh(mu) if deterministic else S.Actor.squash(mu, log_std, torch.randn_like(mu))[0]
-        return a.clamp(-1, 1)[0].numpy()
 
     def update(self, batch, global_step):
         x, a, r, xn = (torch.as_tensor(batch[k], dtype=torch.float32) for k in ("x", "action", "reward", "x_next"))
@@ -96,29 +90,45 @@ class TextbookSACAgent:
         self.num_updates += 1
         return {"qf_loss": q_loss.detach()}
 
-    def state_dict(self):
-        return {}
+
+def update_speed(agent_cls, a, steps):
+    """SAC updates per second of ``agent_cls`` at the paper's sizes on random batches."""
+    task, args = envs_reset_free.get_task(a.env_id), ibc_sac_continuous.Args(env_id=a.env_id)
+    in_dim = task.observation_dim + 2 * task.goal_dim
+    torch.manual_seed(a.seed)
+    agent = agent_cls(in_dim, task.action_dim, args, torch.device("cpu"))
+    rng = np.random.default_rng(a.seed)
+    batch = {"x": rng.normal(size=(args.batch_size, in_dim)), "x_next": rng.normal(size=(args.batch_size, in_dim)),
+             "action": rng.uniform(-1, 1, (args.batch_size, task.action_dim)),
+             "reward": -rng.integers(0, 2, args.batch_size).astype(np.float32)}
+    agent.update(batch, 0)  # warm-up
+    t0 = time.perf_counter()
+    for step in range(1, steps + 1):
+        agent.update(batch, step)
+    return steps / (time.perf_counter() - t0)
 
 
-def run(name, extra, a, module=S):
-    args = module.Args(env_id=a.env_id, total_timesteps=a.learning_starts + a.steps, learning_starts=a.learning_starts,
-                  random_steps=min(400, a.learning_starts), eval_frequency=10**9, num_eval_episodes=1,
-                  log_frequency=10**9, seed=a.seed, checkpoint_frequency=0, **extra)
-    original = S.SACAgent
+def run(name, extra, a, module=ibc_sac_continuous):
     if name == "textbook":
-        S.SACAgent = TextbookSACAgent
-    try:
-        stats = module.train(args)
-    finally:
-        S.SACAgent = original
-    return stats["update_phase_sps"]
+        return update_speed(TextbookSACAgent, a, a.steps)
+    if name == "fused":
+        return update_speed(ibc_sac_continuous.SACAgent, a, a.steps)
+    args = module.Args(env_id=a.env_id, total_timesteps=a.learning_starts + a.steps, learning_starts=a.learning_starts,
+                       random_steps=min(400, a.learning_starts), eval_frequency=10**9, num_eval_episodes=1,
+                       log_frequency=100, seed=a.seed, checkpoint_frequency=0, **extra)
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(module.train(args)["run_dir"], size_guidance={"scalars": 0})
+    events.Reload()
+    points = [e for e in events.Scalars("charts/SPS") if e.step >= a.learning_starts]
+    return (points[-1].step - points[0].step) / (points[-1].wall_time - points[0].wall_time)
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env-id", default="FetchPush", choices=E.ALL_ENV_IDS)
-    p.add_argument("--steps", type=int, default=600, help="env steps timed after learning starts")
-    p.add_argument("--learning-starts", type=int, default=800)
+    p.add_argument("--env-id", default="FetchPush", choices=envs_reset_free.ALL_ENV_IDS)
+    p.add_argument("--steps", type=int, default=600, help="env steps timed after learning starts (a multiple of 100)")
+    p.add_argument("--learning-starts", type=int, default=800, help="a multiple of 100")
     p.add_argument("--curriculum-update-frequency", type=int, default=20)
     p.add_argument("--bf16", action="store_true", help="also time the bf16 autocast variants")
     p.add_argument("--seed", type=int, default=1)
@@ -126,18 +136,21 @@ def main():
     p.add_argument("--only", nargs="+", default=None, help="time only these configs (e.g. naive textbook)")
     p.add_argument("--repeats", type=int, default=1, help="interleaved repeats; the median is reported")
     a = p.parse_args()
+    if a.steps % 100 or a.learning_starts % 100 or a.steps < 100:
+        p.error(f"--steps {a.steps} and --learning-starts {a.learning_starts} must be multiples of 100 (steps >= 100): "
+                "the SPS is read from log points every 100 steps")
     os.chdir(tempfile.mkdtemp(prefix="ibc_bench_speed_"))  # tensorboard logs go to a scratch dir
     configs = [("ibc", dict(curriculum_update_frequency=a.curriculum_update_frequency)),
                ("naive", dict(curriculum=False, auxiliary=False)),
-               ("textbook", dict(curriculum=False, auxiliary=False))]
+               ("fused", {}), ("textbook", {})]
     if a.bf16:
         configs += [("ibc-bf16", dict(curriculum_update_frequency=a.curriculum_update_frequency, bf16=True)),
                     ("naive-bf16", dict(curriculum=False, auxiliary=False, bf16=True))]
     if a.c_learning:
         same = dict(critic_hidden_dim=256, critic_hidden_depth=2, actor_hidden_dim=256, actor_hidden_depth=2,
                     batch_size=256, curriculum=False)
-        sps_c = run("c-learning", same, a, module=CL)
-        sps_s = run("sac", same, a, module=S)
+        sps_c = run("c-learning", same, a, module=ibc_c_learning)
+        sps_s = run("sac", same, a, module=ibc_sac_continuous)
         print(f"{a.env_id}, 2x256 MLPs, batch 256, no curriculum: C-learning {sps_c:.2f} env steps/s, "
               f"SAC {sps_s:.2f} env steps/s, ratio C/SAC = {sps_c / sps_s:.3f}")
         return
@@ -147,15 +160,16 @@ def main():
     for r in range(a.repeats):  # interleaved, so slow drifts of the machine hit every config alike
         for name, extra in configs:
             runs[name].append(run(name, extra, a))
-            print(f"{name:12s} {runs[name][-1]:7.2f} env steps/s (update phase, {a.steps} steps, repeat {r + 1}, "
-                  f"torch threads {torch.get_num_threads()})", flush=True)
+            unit = "SAC updates/s (no env)" if name in ("fused", "textbook") else "env steps/s (update phase)"
+            print(f"{name:12s} {runs[name][-1]:7.2f} {unit}, {a.steps} steps, repeat {r + 1}, "
+                  f"torch threads {torch.get_num_threads()}", flush=True)
     sps = {name: sorted(v)[len(v) // 2] for name, v in runs.items()}
     print()
     if "ibc" in sps and "naive" in sps:
         print(f"{a.env_id}: IBC / naive = {sps['ibc'] / sps['naive']:.3f} (median of {a.repeats})")
-    if "naive" in sps and "textbook" in sps:
-        ratios = [n / t for n, t in zip(runs["naive"], runs["textbook"])]
-        print(f"{a.env_id}: naive / textbook = {sps['naive'] / sps['textbook']:.3f} (medians); per repeat "
+    if "fused" in sps and "textbook" in sps:
+        ratios = [n / t for n, t in zip(runs["fused"], runs["textbook"])]
+        print(f"{a.env_id}: SAC updates/s, ours / textbook = {sps['fused'] / sps['textbook']:.3f} (medians); per repeat "
               + ", ".join(f"{x:.3f}" for x in ratios))
     if {"ibc", "naive", "ibc-bf16", "naive-bf16"} <= set(sps):
         print(f"bf16 speed-up: IBC x{sps['ibc-bf16'] / sps['ibc']:.2f}, naive x{sps['naive-bf16'] / sps['naive']:.2f}")

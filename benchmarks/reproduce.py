@@ -44,9 +44,9 @@ from typing import Literal, Optional
 import numpy as np
 import tyro
 
+import envs_reset_free
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-import envs_reset_free  # noqa: E402
 
 # variant -> (script, flags); the names are the scripts' own variant names (their default run names)
 VARIANTS = {

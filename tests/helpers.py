@@ -41,3 +41,20 @@ def read_events(cwd):
     ea.Reload()
     scalars = {t: [(e.step, e.value) for e in ea.Scalars(t)] for t in ea.Tags()["scalars"]}
     return scalars, ea.Tags()["images"], runs[0]
+
+
+def read_attempts(run_dir):
+    """attempts.csv of a run: [(mode, succeeded, length)] in the order the attempts ended."""
+    import csv
+
+    with open(os.path.join(run_dir, "attempts.csv")) as f:
+        return [(r["mode"], r["succeeded"] == "1", int(r["length"])) for r in csv.DictReader(f)]
+
+
+def read_scalars(run_dir):
+    """Every tensorboard scalar of a run: {tag: [(step, value)]}."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(run_dir, size_guidance={"scalars": 0})
+    ea.Reload()
+    return {t: [(e.step, e.value) for e in ea.Scalars(t)] for t in ea.Tags()["scalars"]}

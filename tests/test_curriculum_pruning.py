@@ -19,26 +19,16 @@ def deterministic_value_fn(task, calls):
     return value_fn
 
 
-def full_pass(task, states, mask, value_fn, dist, value_scale, v_min):
-    values = np.zeros(mask.shape)
-    values[mask] = value_fn(states[:, 0], states, mask)
-    return values, int(mask.sum())
-
-
-def pruned_and_full(module, monkeypatch, task, args, obs, targets, max_distance, trajectories, value_fn):
-    """One curriculum update with the pruned value pass, one with the full pass, on the same
-    pool: [(last_choice, cost, forward_goals, stats)] for each."""
-    results = []
-    for prune in (True, False):
-        cur = module.BidirectionalCurriculum(task, args, obs, targets, max_distance, np.random.default_rng(0))
-        pool = module.TrajectoryPool(1000, task)
-        pool.trajectories.extend(trajectories)
-        if not prune:
-            monkeypatch.setattr(module, "pool_values", full_pass)
-        out = cur.update(pool, value_fn)
-        results.append((cur.last_choice, out["cost"], cur.forward_goals.copy(), out))
-        monkeypatch.undo()
-    return results
+def pruned_and_full(module, task, args, obs, targets, max_distance, trajectories, value_fn):
+    """One matching with the pruned value pass, one with the full pass, on the same pool:
+    [(chosen trajectories, t*, total cost, valued fraction)] for each."""
+    pool = module.TrajectoryPool(1000, task)
+    pool.trajectories.extend(trajectories)
+    states, mask = pool.padded()
+    target_inits = task.noisy_initial_states(obs, np.random.default_rng(0))
+    scale = module.value_bias_scale(args.value_scaling, args.gamma, args.lipschitz_l, max_distance)
+    return [module.match_curriculum(task, states, mask, value_fn, target_inits, targets, args.curriculum_c, scale,
+                                    -1.0 / (1.0 - args.gamma), exhaustive=exhaustive) for exhaustive in (False, True)]
 
 
 def pool_with_repeats(task, rng, n=60, length=30):
@@ -54,7 +44,7 @@ def pool_with_repeats(task, rng, n=60, length=30):
 
 @pytest.mark.parametrize("module", [ibc_sac_continuous, ibc_c_learning])
 @pytest.mark.parametrize("scaling", ["normalized", "raw"])
-def test_pruned_value_pass_gives_the_same_matching(module, scaling, monkeypatch):
+def test_pruned_value_pass_gives_the_same_matching(module, scaling):
     task = envs_reset_free.TASKS["PointUMaze"]
     k = 10
     args = module.Args(env_id="PointUMaze", num_curriculum_goals=k, value_scaling=scaling)
@@ -62,18 +52,17 @@ def test_pruned_value_pass_gives_the_same_matching(module, scaling, monkeypatch)
     targets = task.target_goal_set(0)[np.arange(k) % 30]
     trajectories = pool_with_repeats(task, np.random.default_rng(5))
     calls = []
-    (choice_p, cost_p, goals_p, out_p), (choice_f, cost_f, goals_f, _) = pruned_and_full(
-        module, monkeypatch, task, args, obs, targets, 11.3, trajectories, deterministic_value_fn(task, calls))
+    (chosen_p, t_p, cost_p, fraction_p), (chosen_f, t_f, cost_f, _) = pruned_and_full(
+        module, task, args, obs, targets, 11.3, trajectories, deterministic_value_fn(task, calls))
     n_p, n_f = sum(calls[:-1]), calls[-1]  # the full pass is the last call; the pruned pass made the others
-    np.testing.assert_array_equal(choice_p[0], choice_f[0])
-    np.testing.assert_array_equal(choice_p[1], choice_f[1])
+    np.testing.assert_array_equal(chosen_p, chosen_f)
+    np.testing.assert_array_equal(t_p, t_f)
     assert cost_p == cost_f
-    np.testing.assert_array_equal(goals_p, goals_f)
-    assert n_p < 0.5 * n_f, (n_p, n_f)  # repeats and far states were skipped
-    assert out_p["valued_fraction"] == pytest.approx(n_p / sum(len(s) for s in trajectories))
+    assert n_p < 0.5 * n_f, (n_p, n_f)  # repeats, far states and hopeless trajectories were skipped
+    assert fraction_p == pytest.approx(n_p / sum(len(s) for s in trajectories))
 
 
-def test_ties_and_clipped_values_keep_the_full_pass_argmin(monkeypatch):
+def test_ties_and_clipped_values_keep_the_full_pass_argmin():
     """Values clipped at 0 and goals that repeat after a move (ties in the distance) are where a
     careless bound would pick another t* than the full pass."""
     task = envs_reset_free.TASKS["PointUMaze"]
@@ -85,13 +74,14 @@ def test_ties_and_clipped_values_keep_the_full_pass_argmin(monkeypatch):
     base[:, :2] = [[0, 0], [1, 0], [1, 0], [2, 0], [1, 0], [1, 0], [3, 0], [4, 0], [3, 0], [4, 0], [4, 0], [5, 0]]
     trajs = [base + [i * 0.5, 0, 0, 0, 0, 0] for i in range(6)]
     zero = lambda s0, states, m: np.zeros(m.sum())  # noqa: E731 -- every value clipped at 0
-    results = pruned_and_full(ibc_sac_continuous, monkeypatch, task, args, obs, targets, 11.3, trajs, zero)
-    np.testing.assert_array_equal(results[0][0][0], results[1][0][0])
-    np.testing.assert_array_equal(results[0][0][1], results[1][0][1])
-    assert results[0][1] == results[1][1]
+    (chosen_p, t_p, cost_p, _), (chosen_f, t_f, cost_f, _) = pruned_and_full(
+        ibc_sac_continuous, task, args, obs, targets, 11.3, trajs, zero)
+    np.testing.assert_array_equal(chosen_p, chosen_f)
+    np.testing.assert_array_equal(t_p, t_f)
+    assert cost_p == cost_f
 
 
-def test_a_value_function_that_reads_the_whole_state_is_grouped_on_it(monkeypatch):
+def test_a_value_function_that_reads_the_whole_state_is_grouped_on_it():
     """C-learning's --goal-space state value reads all of s_t: a block that stands still while
     the gripper moves must not share one value (the grouping follows value_fn.goal_of)."""
     task = envs_reset_free.TASKS["FetchPush"]
@@ -111,9 +101,9 @@ def test_a_value_function_that_reads_the_whole_state_is_grouped_on_it(monkeypatc
         return -np.clip(300.0 * np.linalg.norm(states[i, t, 0:3] - s0[i, 0:3], axis=1), 0, 100)
 
     value_fn.goal_of = lambda states: states
-    results = pruned_and_full(ibc_c_learning, monkeypatch, task, args, obs, goals, 0.3, trajs, value_fn)
-    np.testing.assert_array_equal(results[0][0][1], results[1][0][1])
-    assert results[0][1] == results[1][1]
+    (_, t_p, cost_p, _), (_, t_f, cost_f, _) = pruned_and_full(ibc_c_learning, task, args, obs, goals, 0.3, trajs, value_fn)
+    np.testing.assert_array_equal(t_p, t_f)
+    assert cost_p == cost_f
 
 
 def test_a_non_finite_value_is_never_hidden():
@@ -123,4 +113,53 @@ def test_a_non_finite_value_is_never_hidden():
     mask = np.ones((2, 3), dtype=bool)
     dist = np.ones((2, 3, 1))
     with pytest.raises(ibc_sac_continuous.Diverged):
-        ibc_sac_continuous.pool_values(task, states, mask, lambda s0, st, m: np.full(m.sum(), np.nan), dist, 0.1, -100.0)
+        ibc_sac_continuous.pool_values(task, states, mask, lambda s0, st, m: np.full(m.sum(), np.nan), dist,
+                                       np.zeros((2, 1)), 0.1, -100.0)
+
+
+def test_a_trajectory_no_target_can_use_is_never_valued():
+    """Target j's match is one of its K cheapest trajectories: trajectories far from every
+    target are never valued, even though each has a closest state to every target."""
+    task = envs_reset_free.TASKS["PointUMaze"]
+    k = 5
+    args = ibc_sac_continuous.Args(env_id="PointUMaze", num_curriculum_goals=k)
+    obs, _ = envs_reset_free.sample_initial_observations("PointUMaze", k, seed=0)
+    targets = task.target_goal_set(0)[:k]
+    rng = np.random.default_rng(7)
+    trajs = []
+    for i in range(80):
+        s = np.zeros((15, task.observation_dim))
+        s[:, :2] = rng.uniform(-2, 10, 2) + np.cumsum(rng.normal(scale=0.3, size=(15, 2)), axis=0) + (40.0 if i % 2 else 0.0)
+        trajs.append(s)
+    valued_rows = []
+    inner = deterministic_value_fn(task, [])
+
+    def value_fn(s0, states, mask):
+        valued_rows.extend(np.nonzero(mask)[0].tolist())
+        return inner(s0, states, mask)
+
+    (chosen_p, t_p, cost_p, _), (chosen_f, t_f, cost_f, _) = pruned_and_full(
+        ibc_sac_continuous, task, args, obs, targets, 11.3, trajs, value_fn)
+    n_pruned_pass = len(valued_rows) - 80 * 15  # the full pass came last and valued every state
+    assert not any(row % 2 for row in valued_rows[:n_pruned_pass]), "a far-away trajectory was valued"
+    np.testing.assert_array_equal(chosen_p, chosen_f)
+    np.testing.assert_array_equal(t_p, t_f)
+    assert cost_p == cost_f
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_pruned_matching_equals_the_full_one_on_random_pools(seed):
+    """Pools smaller and larger than K, short and long trajectories, both scalings."""
+    rng = np.random.default_rng(100 + seed)
+    task = envs_reset_free.TASKS["PointUMaze"]
+    k = int(rng.integers(2, 12))
+    args = ibc_sac_continuous.Args(env_id="PointUMaze", num_curriculum_goals=k,
+                                   value_scaling=["normalized", "raw"][seed % 2])
+    obs, _ = envs_reset_free.sample_initial_observations("PointUMaze", k, seed=seed)
+    targets = task.target_goal_set(seed)[rng.integers(0, 30, k)]
+    trajs = pool_with_repeats(task, rng, n=int(rng.integers(1, 50)), length=int(rng.integers(2, 40)))
+    (chosen_p, t_p, cost_p, _), (chosen_f, t_f, cost_f, _) = pruned_and_full(
+        ibc_sac_continuous, task, args, obs, targets, 11.3, trajs, deterministic_value_fn(task, []))
+    np.testing.assert_array_equal(chosen_p, chosen_f)
+    np.testing.assert_array_equal(t_p, t_f)
+    assert cost_p == cost_f

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import envs_reset_free as E
+import envs_reset_free
 
-ALL = E.ALL_ENV_IDS
+ALL = envs_reset_free.ALL_ENV_IDS
 
 
 def random_rollout(env, n, seed=0):
@@ -23,7 +23,7 @@ def random_rollout(env, n, seed=0):
 # ---------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("env_id", ALL)
 def test_gymnasium_check_env(env_id):
-    for make in (E.make_env, E.make_eval_env):
+    for make in (envs_reset_free.make_env, envs_reset_free.make_eval_env):
         env = make(env_id, seed=3)
         check_env(env, skip_render_check=True)
         env.close()
@@ -31,8 +31,8 @@ def test_gymnasium_check_env(env_id):
 
 @pytest.mark.parametrize("env_id", ALL)
 def test_observation_layout_matches_task(env_id):
-    task = E.TASKS[env_id]
-    env = E.make_env(env_id)
+    task = envs_reset_free.TASKS[env_id]
+    env = envs_reset_free.make_env(env_id)
     obs, _ = env.reset()
     assert obs["observation"].shape == (task.observation_dim,)
     assert obs["achieved_goal"].shape == obs["desired_goal"].shape == (task.goal_dim,)
@@ -44,7 +44,7 @@ def test_observation_layout_matches_task(env_id):
 
 @pytest.mark.parametrize("env_id", ALL)
 def test_set_goal_leaves_physics_bit_identical(env_id):
-    env = E.make_env(env_id, seed=1)
+    env = envs_reset_free.make_env(env_id, seed=1)
     env.reset()
     random_rollout(env, 20)
     task = env.task
@@ -66,9 +66,9 @@ def test_set_goal_leaves_physics_bit_identical(env_id):
 
 
 @pytest.mark.parametrize("env_id", ALL)
-@pytest.mark.parametrize("mode", E.MODES)
+@pytest.mark.parametrize("mode", envs_reset_free.MODES)
 def test_batched_compute_reward_equals_step_rewards(env_id, mode):
-    env = E.make_env(env_id, seed=2)
+    env = envs_reset_free.make_env(env_id, seed=2)
     obs, _ = env.reset()
     task = env.task
     # a goal close to the current state so that both rewards occur along the rollout
@@ -93,40 +93,41 @@ def test_batched_compute_reward_equals_step_rewards(env_id, mode):
 
 
 @pytest.mark.parametrize("env_id", ALL)
-@pytest.mark.parametrize("mode", E.MODES)
+@pytest.mark.parametrize("mode", envs_reset_free.MODES)
 def test_thresholds_match_task_table(env_id, mode):
-    env = E.make_env(env_id, seed=0)
+    env = envs_reset_free.make_env(env_id, seed=0)
     env.reset()
     task = env.task
     delta = task.threshold(mode)
     assert delta == {"forward": task.threshold_f, "auxiliary": task.threshold_a}[mode]
-    ag = task.phi(env.core.observation(), mode)
     n = len(task.phi_f if mode == "forward" else task.phi_a)
     direction = np.zeros(task.goal_dim)
     direction[:n] = 1.0 / np.sqrt(n)
+    # Zero actions may drift the state a hair, so find where one step ends, then replay that step
+    # from the same simulator state with the goal just inside and just outside the threshold.
+    start = env.get_state()
+    obs, *_ = env.step(np.zeros(task.action_dim))
+    reached = task.phi(obs["observation"], mode)
     for scale, expected in ((0.99, 0.0), (1.01, -1.0)):
-        env.set_goal(ag + scale * delta * direction, mode)
-        _, r, *_ , info = env.step(np.zeros(task.action_dim))
-        ag_after = task.phi(env.core.observation(), mode)
-        # zero actions may drift the state a hair; judge against the distance actually reached
-        d = np.linalg.norm(ag_after - env.goal)
-        assert r == (0.0 if d <= delta else -1.0)
-        if abs(d - scale * delta) < 0.005 * delta:
-            assert r == expected
+        env.set_state(start)
+        env.set_goal(reached + scale * delta * direction, mode)
+        obs, r, *_, info = env.step(np.zeros(task.action_dim))
+        np.testing.assert_allclose(task.phi(obs["observation"], mode), reached, rtol=0, atol=1e-12)
+        assert r == expected and bool(info["is_success"]) == (expected == 0.0), (scale, r)
 
 
 def test_threshold_values_from_the_paper():
-    t = E.TASKS
-    assert [t[e].threshold_f for e in E.ENV_IDS] == [0.05, 0.05, 0.05, 0.6, 0.2, 0.02]
-    assert [t[e].threshold_a for e in E.ENV_IDS] == [0.05, 0.05, 0.05, 0.6, 0.2, 0.05]
-    assert [t[e].attempt_length for e in E.ENV_IDS] == [50, 50, 50, 100, 100, 200]
-    assert [t[e].eval_horizon for e in E.ENV_IDS] == [50, 50, 50, 100, 200, 300]
-    assert [t[e].hard_reset_horizon for e in E.ENV_IDS] == [100_000] * 3 + [200_000] * 3
+    t = envs_reset_free.TASKS
+    assert [t[e].threshold_f for e in envs_reset_free.ENV_IDS] == [0.05, 0.05, 0.05, 0.6, 0.2, 0.02]
+    assert [t[e].threshold_a for e in envs_reset_free.ENV_IDS] == [0.05, 0.05, 0.05, 0.6, 0.2, 0.05]
+    assert [t[e].attempt_length for e in envs_reset_free.ENV_IDS] == [50, 50, 50, 100, 100, 200]
+    assert [t[e].eval_horizon for e in envs_reset_free.ENV_IDS] == [50, 50, 50, 100, 200, 300]
+    assert [t[e].hard_reset_horizon for e in envs_reset_free.ENV_IDS] == [100_000] * 3 + [200_000] * 3
 
 
 @pytest.mark.parametrize("env_id", ALL)
 def test_training_env_truncates_exactly_at_hard_reset_horizon(env_id):
-    env = E.make_env(env_id, seed=0, hard_reset_horizon=7)
+    env = envs_reset_free.make_env(env_id, seed=0, hard_reset_horizon=7)
     env.reset()
     for cycle in range(2):
         flags = [(te, tr) for _, _, te, tr, _ in random_rollout(env, 7, seed=cycle)]
@@ -142,12 +143,12 @@ def test_training_env_truncates_exactly_at_hard_reset_horizon(env_id):
 
 @pytest.mark.parametrize("env_id", ALL)
 def test_eval_env_terminates_on_success_and_truncates_at_eval_horizon(env_id):
-    env = E.make_eval_env(env_id, seed=0)
+    env = envs_reset_free.make_eval_env(env_id, seed=0)
     env.max_episode_steps = 5
     obs, _ = env.reset()
     flags = [tr for *_, tr, _ in random_rollout(env, 5)]
     assert flags[-1] and not any(flags[:-1])
-    assert E.make_eval_env(env_id).max_episode_steps == E.TASKS[env_id].eval_horizon
+    assert envs_reset_free.make_eval_env(env_id).max_episode_steps == envs_reset_free.TASKS[env_id].eval_horizon
     # a goal at the current state: the next step succeeds and terminates
     obs, _ = env.reset()
     env.goal = env.task.phi_f_of(obs["observation"])
@@ -158,7 +159,7 @@ def test_eval_env_terminates_on_success_and_truncates_at_eval_horizon(env_id):
 @pytest.mark.parametrize("env_id", ALL)
 def test_fixed_seed_gives_identical_trajectories(env_id):
     def run(seed):
-        env = E.make_env(env_id, seed=seed)
+        env = envs_reset_free.make_env(env_id, seed=seed)
         obs, _ = env.reset()
         traj = [obs["observation"], obs["desired_goal"]]
         traj += [o["observation"] for o, *_ in random_rollout(env, 30, seed=seed)]
@@ -173,10 +174,10 @@ def test_fixed_seed_gives_identical_trajectories(env_id):
 
 @pytest.mark.parametrize("env_id", ALL)
 def test_render_rgb_array(env_id):
-    env = E.make_env(env_id, render_mode="rgb_array")
+    env = envs_reset_free.make_env(env_id, render_mode="rgb_array")
     env.reset()
     img = env.render()
-    assert img.shape == (E.RENDER_SIZE, E.RENDER_SIZE, 3) and img.dtype == np.uint8
+    assert img.shape == (envs_reset_free.RENDER_SIZE, envs_reset_free.RENDER_SIZE, 3) and img.dtype == np.uint8
     assert img.std() > 1.0, "the picture should show something"
     env.close()
 
@@ -185,13 +186,13 @@ def test_render_rgb_array(env_id):
 # bad input
 # ---------------------------------------------------------------------------------------------
 def test_unknown_env_id_names_it_and_lists_valid_ids():
-    for make in (E.make_env, E.make_eval_env, E.get_task):
+    for make in (envs_reset_free.make_env, envs_reset_free.make_eval_env, envs_reset_free.get_task):
         with pytest.raises(ValueError, match=r"unknown env id 'FetchSlide'.*FetchPush.*SawyerDoor"):
             make("FetchSlide")
 
 
 def test_bad_goal_and_mode():
-    env = E.make_env("TabletopManipulation")
+    env = envs_reset_free.make_env("TabletopManipulation")
     env.reset()
     with pytest.raises(ValueError, match=r"shape \(4,\)"):
         env.set_goal(np.zeros(3))
@@ -204,9 +205,9 @@ def test_bad_goal_and_mode():
     with pytest.raises(ValueError, match=r"action must have shape \(3,\)"):
         env.step(np.zeros(4))
     with pytest.raises(ValueError, match="render_mode"):
-        E.make_env("PointUMaze", render_mode="human")
+        envs_reset_free.make_env("PointUMaze", render_mode="human")
     with pytest.raises(ValueError, match="hard_reset_horizon"):
-        E.make_env("PointUMaze", hard_reset_horizon=0)
+        envs_reset_free.make_env("PointUMaze", hard_reset_horizon=0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -232,7 +233,7 @@ def _fetch_push_towards(env, direction, steps):
 
 @pytest.mark.parametrize("env_id", ["FetchPush", "FetchPickAndPlace"])
 def test_ergodic_block_stays_in_its_box(env_id):
-    env = E.make_env(env_id, seed=0)
+    env = envs_reset_free.make_env(env_id, seed=0)
     env.reset()
     lo, hi = env.core.env.block_box_world()
     # The authors' limits (solreflimit 0.01) are soft: a maximal scripted push drives the block
@@ -261,20 +262,20 @@ def test_ergodic_block_stays_in_its_box(env_id):
 
 
 def test_fetch_block_start_and_goal_squares():
-    env = E.make_eval_env("FetchPush", seed=0)
+    env = envs_reset_free.make_eval_env("FetchPush", seed=0)
     lo, hi = env.core.env.block_box_world()
     for i in range(20):
         o, _ = env.reset(seed=i)
         block = o["observation"][3:6]
         assert np.all(np.abs(block[:2] - np.array([1.455, 0.785])) <= 0.025 + 1e-9)
         g = o["desired_goal"]
-        assert np.all(np.abs(g[:2] - np.array(E._FETCH_BLOCK_CENTRE["push"])) <= 0.15 + 1e-9)
+        assert np.all(np.abs(g[:2] - np.array(envs_reset_free._FETCH_BLOCK_CENTRE["push"])) <= 0.15 + 1e-9)
         assert abs(g[2] - block[2]) < 0.002
-    np.testing.assert_allclose((lo[:2] + hi[:2]) / 2, np.array(E._FETCH_BLOCK_CENTRE["push"]) + 0.025)
+    np.testing.assert_allclose((lo[:2] + hi[:2]) / 2, np.array(envs_reset_free._FETCH_BLOCK_CENTRE["push"]) + 0.025)
 
 
 def test_point_umaze_walls_hold_and_follower_reaches_goal():
-    env = E.make_eval_env("PointUMaze", seed=0)
+    env = envs_reset_free.make_eval_env("PointUMaze", seed=0)
     obs, _ = env.reset()
     # drive straight into the wall between start and goal (+y): it holds at y < 2 - 0.4
     env.core.data.qpos[2] = np.pi / 2
@@ -284,14 +285,14 @@ def test_point_umaze_walls_hold_and_follower_reaches_goal():
         ys.append(o["observation"][1])
     assert max(ys) < 1.6 + 1e-6
     # random walk for a while: never inside a (radius-inflated) wall, never outside the maze
-    env = E.make_env("PointUMaze", seed=1)
+    env = envs_reset_free.make_env("PointUMaze", seed=1)
     env.reset()
     for o, *_ in random_rollout(env, 3000):
         x, y = o["observation"][:2]
-        assert not E._maze_inside_wall((x, y))
+        assert not envs_reset_free._maze_inside_wall((x, y))
         assert -2 < x < 10 and -2 < y < 10
     # waypoint follower: (0,0) -> (8,0) -> (8,8) -> (0,8)
-    env = E.make_eval_env("PointUMaze", seed=0)
+    env = envs_reset_free.make_eval_env("PointUMaze", seed=0)
     obs, _ = env.reset()
     waypoints = [np.array(p, float) for p in ((8, 0), (8, 8), (0, 8))]
     k, reached = 0, False
@@ -311,10 +312,10 @@ def test_point_umaze_walls_hold_and_follower_reaches_goal():
 
 
 def test_tabletop_scripted_grasp_move_place():
-    env = E.make_eval_env("TabletopManipulation", seed=0)
+    env = envs_reset_free.make_eval_env("TabletopManipulation", seed=0)
     obs, _ = env.reset()
     goal = obs["desired_goal"]
-    assert goal[:2].tolist() == [0.0, 0.0] and any(np.allclose(goal[2:], g) for g in E._TABLETOP_MUG_GOALS)
+    assert goal[:2].tolist() == [0.0, 0.0] and any(np.allclose(goal[2:], g) for g in envs_reset_free._TABLETOP_MUG_GOALS)
 
     def go(target, grip):
         nonlocal obs
@@ -338,7 +339,7 @@ def test_tabletop_scripted_grasp_move_place():
     np.testing.assert_allclose(o[2:4], goal[2:], atol=1e-9)
     assert env.task.is_success(obs["achieved_goal"], goal, "forward")
     # and the grasp radius / clipping rules
-    core = E.TabletopCore()
+    core = envs_reset_free.TabletopCore()
     core.reset(None)
     core.step(np.array([0.0, 0.0, 1.0]))
     assert not core.attached, "mug at 2.5 > 0.4 cannot be grasped"
@@ -366,7 +367,7 @@ def door_push_action(observation, t, hinge=np.array([-0.085, 0.85])):
 
 
 def test_sawyer_door_hinge_range_and_scripted_close():
-    env = E.make_eval_env("SawyerDoor", seed=0)
+    env = envs_reset_free.make_eval_env("SawyerDoor", seed=0)
     obs, _ = env.reset()
     core = env.core
     angle0 = core.door_angle()
@@ -382,20 +383,20 @@ def test_sawyer_door_hinge_range_and_scripted_close():
     assert success, f"door angle {core.door_angle():.3f}, handle {obs['observation'][4:7]}"
     assert min(angles) >= -1.4 - 1e-3 and max(angles) <= 1e-3
     # random flailing never leaves the hinge range either
-    env = E.make_env("SawyerDoor", seed=0)
+    env = envs_reset_free.make_env("SawyerDoor", seed=0)
     env.reset()
     for _ in random_rollout(env, 400):
         assert -1.4 - 1e-3 <= env.core.door_angle() <= 1e-3
 
 
 def test_sawyer_door_vel_observation_is_handle_velocity():
-    env = E.make_env("SawyerDoorVel", seed=0)
+    env = envs_reset_free.make_env("SawyerDoorVel", seed=0)
     env.reset()
     prev = env.core.observation()
     o, *_ = env.step(np.array([1.0, 1.0, -1.0, -1.0]))
     o = o["observation"]
     assert o.shape == (10,)
-    np.testing.assert_allclose(o[:7], E.SawyerDoorCore.observation(
+    np.testing.assert_allclose(o[:7], envs_reset_free.SawyerDoorCore.observation(
         type("C", (), {"env": env.core.env, "velocity": False, "_gripper_opening": env.core._gripper_opening})()))
     dt = env.core.env.dt
     # finite difference of the handle position approximates the reported velocity
@@ -404,24 +405,23 @@ def test_sawyer_door_vel_observation_is_handle_velocity():
 
 def test_curriculum_target_samples():
     for env_id in ALL:
-        task = E.TASKS[env_id]
-        obs, goals = E.sample_initial_observations(env_id, 5, seed=0)
+        task = envs_reset_free.TASKS[env_id]
+        obs, goals = envs_reset_free.sample_initial_observations(env_id, 5, seed=0)
         assert obs.shape == (5, task.observation_dim) and goals.shape == (5, task.goal_dim)
         noisy = task.noisy_initial_states(obs, np.random.default_rng(0))
         assert np.abs(noisy - obs).max() <= task.init_target_noise + 1e-12
-        for mode in E.MODES:
+        for mode in envs_reset_free.MODES:
             g = task.noisy_goal(task.phi(obs, mode), mode, np.random.default_rng(0))
             lo, hi = task.goal_clip_f if mode == "forward" else task.goal_clip_a
             assert (g >= np.array(lo)).all() and (g <= np.array(hi)).all()
         if task.target_goals is not None:
-            assert len(task.target_goals) == task.num_targets or env_id == "PointUMaze"
             assert np.array(task.target_goals).shape[1] == task.goal_dim
 
 
 def _maze_wall_clearance(p):
     """Signed distance from p to the nearest wall block (negative inside one)."""
-    h = E._MAZE_SCALE / 2
-    d = np.abs(E._MAZE_WALLS - np.asarray(p)[None]) - h  # per-axis distance to each block's faces
+    h = envs_reset_free._MAZE_SCALE / 2
+    d = np.abs(envs_reset_free._MAZE_WALLS - np.asarray(p)[None]) - h  # per-axis distance to each block's faces
     outside = np.linalg.norm(np.maximum(d, 0.0), axis=1)
     inside = np.minimum(d.max(axis=1), 0.0)
     return float((outside + inside).min())
@@ -430,7 +430,7 @@ def _maze_wall_clearance(p):
 def test_point_umaze_never_enters_a_wall():
     """After every step, including MuJoCo's own drift, the point keeps at least the collision
     radius to every wall block (boxes inflated by the radius, so corners are square too)."""
-    env = E.make_env("PointUMaze", seed=7)
+    env = envs_reset_free.make_env("PointUMaze", seed=7)
     env.reset()
     rng = np.random.default_rng(7)
     worst = np.inf
@@ -442,19 +442,19 @@ def test_point_umaze_never_enters_a_wall():
         o, *_ = env.step(a)
         x, y = o["observation"][:2]
         assert -2 < x < 10 and -2 < y < 10, (t, x, y)
-        assert not E._maze_inside_wall((x, y)), (t, x, y)
+        assert not envs_reset_free._maze_inside_wall((x, y)), (t, x, y)
         worst = min(worst, _maze_wall_clearance((x, y)))
-    assert worst >= E._MAZE_RADIUS - 1e-9, worst
+    assert worst >= envs_reset_free._MAZE_RADIUS - 1e-9, worst
 
 
 def test_point_umaze_observation_does_not_depend_on_time_since_reset():
     """Training and evaluation must see the same observation distribution: after tens of
     thousands of reset-free steps, every observation dimension that is not a position stays in
     the range that evaluation episodes produce, and the observation holds no clock."""
-    env = E.make_env("PointUMaze", seed=3)
+    env = envs_reset_free.make_env("PointUMaze", seed=3)
     env.reset()
     train = np.array([o["observation"] for o, *_ in random_rollout(env, 30_000, seed=3)])
-    ev = E.make_eval_env("PointUMaze", seed=4)
+    ev = envs_reset_free.make_eval_env("PointUMaze", seed=4)
     rows = []
     for ep in range(300):
         ev.reset()
@@ -464,14 +464,14 @@ def test_point_umaze_observation_does_not_depend_on_time_since_reset():
                 break
     ev_obs = np.array(rows)
     # heading and velocities: the ranges match (positions depend on how far one walks)
-    for d in range(2, E.TASKS["PointUMaze"].observation_dim):
+    for d in range(2, envs_reset_free.TASKS["PointUMaze"].observation_dim):
         lo, hi = ev_obs[:, d].min(), ev_obs[:, d].max()
         span = hi - lo
         assert train[:, d].min() >= lo - 0.5 * span - 1e-6 and train[:, d].max() <= hi + 0.5 * span + 1e-6, d
 
 
 def test_point_umaze_targets_differ_between_seeds_and_match_the_training_goals():
-    task = E.TASKS["PointUMaze"]
+    task = envs_reset_free.TASKS["PointUMaze"]
     a, b = task.target_goal_set(1), task.target_goal_set(2)
     base = np.asarray(task.target_goals)
     assert a.shape == b.shape == base.shape == (30, 2)
@@ -479,7 +479,7 @@ def test_point_umaze_targets_differ_between_seeds_and_match_the_training_goals()
     np.testing.assert_array_equal(a, task.target_goal_set(1))  # fixed by the seed
     assert np.abs(a - base).max() <= 0.1 and np.abs(a - base).max() > 0.05
     # naive RL's training goals are the same seeded waypoints
-    env = E.make_env("PointUMaze", seed=1)
+    env = envs_reset_free.make_env("PointUMaze", seed=1)
     env.reset()
     drawn = np.array([env.sample_task_goal() for _ in range(200)])
     assert all(np.any(np.all(g == a, axis=1)) for g in drawn)
@@ -488,12 +488,12 @@ def test_point_umaze_targets_differ_between_seeds_and_match_the_training_goals()
 @pytest.mark.parametrize("env_id", ALL)
 def test_get_state_set_state_continues_bit_identically(env_id):
     """A fresh env restored from ``get_state`` steps exactly as the original (resumable runs)."""
-    a = E.make_env(env_id, seed=5)
+    a = envs_reset_free.make_env(env_id, seed=5)
     a.reset()
     random_rollout(a, 30, seed=1)
     a.set_goal(a.task.phi_a_of(a.core.observation()), "auxiliary")
     state = a.get_state()
-    b = E.make_env(env_id, seed=99)
+    b = envs_reset_free.make_env(env_id, seed=99)
     b.reset()
     random_rollout(b, 7, seed=2)
     b.set_state(state)
@@ -512,13 +512,13 @@ def test_sawyer_door_closed_side_behaviour_is_pinned():
     """Under MuJoCo 3.3 the scripted push closes the door at step 88 and, pushed on, carries it
     0.23 rad past its closed limit (the limit is soft, as in EARL's own model on this MuJoCo).
     A change to the door patch moves these numbers."""
-    env = E.make_env("SawyerDoor", seed=0)
+    env = envs_reset_free.make_env("SawyerDoor", seed=0)
     obs, _ = env.reset()
     angles, closed_at = [], None
     for t in range(300):  # the training env never ends the push: it goes on after the door closes
         obs, *_ = env.step(door_push_action(obs["observation"], t))
         angles.append(env.core.door_angle())
-        if closed_at is None and np.linalg.norm(obs["observation"][4:7] - E._DOOR_GOAL_HANDLE) <= 0.02:
+        if closed_at is None and np.linalg.norm(obs["observation"][4:7] - envs_reset_free._DOOR_GOAL_HANDLE) <= 0.02:
             closed_at = t
     assert closed_at is not None and 80 <= closed_at <= 96, closed_at
     assert 0.18 <= max(angles) <= 0.28, max(angles)
@@ -529,8 +529,19 @@ def test_sawyer_door_closed_side_behaviour_is_pinned():
 def test_training_goals_are_the_target_list_like_the_original(env_id):
     """The original training envs draw their goals (those of the variants without a curriculum)
     from the target list: Tabletop's start and 4 pads, the door's open and closed positions."""
-    task = E.TASKS[env_id]
-    env = E.make_env(env_id, seed=0)
+    task = envs_reset_free.TASKS[env_id]
+    env = envs_reset_free.make_env(env_id, seed=0)
     env.reset()
     drawn = {tuple(env.sample_task_goal()) for _ in range(300)}
     assert drawn == {tuple(g) for g in task.target_goal_set(0)}
+
+
+@pytest.mark.parametrize("env_id", ALL)
+def test_every_clip_in_the_table_has_one_format(env_id):
+    """(low, high), one bound per dim of what is clipped, low <= high."""
+    task = envs_reset_free.TASKS[env_id]
+    for clip, n in ((task.init_target_clip, task.observation_dim), (task.goal_clip_f, task.goal_dim),
+                    (task.goal_clip_a, task.goal_dim)):
+        low, high = np.asarray(clip[0], dtype=float), np.asarray(clip[1], dtype=float)
+        assert low.shape == high.shape == (n,)
+        assert (low <= high).all()

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-import envs_reset_free as E
-import ibc_c_learning as C
-import ibc_sac_continuous as S
-from helpers import TINY, read_events, run_script
+import envs_reset_free
+import ibc_c_learning
+import ibc_sac_continuous
+from helpers import TINY, read_events, read_scalars, run_script
 
 SCRIPT = "ibc_c_learning.py"
 SHORT = TINY + ["--total-timesteps", "400"]  # later flags win
@@ -22,10 +22,10 @@ CURRICULUM_TAGS = {"curriculum/cost", "curriculum/forward_distance", "curriculum
 
 @pytest.mark.slow
 @pytest.mark.parametrize("curriculum", [False, True])
-@pytest.mark.parametrize("env_id", E.ALL_ENV_IDS)
+@pytest.mark.parametrize("env_id", envs_reset_free.ALL_ENV_IDS)
 def test_smoke_every_env(tmp_path, env_id, curriculum):
     # 200-step door attempts: the forward buffer fills at step 200, its next attempt starts at 400
-    long_attempts = E.TASKS[env_id].attempt_length > 100
+    long_attempts = envs_reset_free.TASKS[env_id].attempt_length > 100
     flags = (TINY if long_attempts else SHORT) + ["--env-id", env_id] + (["--curriculum"] if curriculum else [])
     res = run_script(SCRIPT, flags, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -58,7 +58,7 @@ def test_critic_loss_equals_the_formula_on_a_hand_computed_batch():
     gamma, w_max, n_next = 0.9, 5.0, 2
     logits = torch.tensor([[0.5, -1.0, 2.0, -0.3, 0.1], [0.2, 0.4, -2.0, 1.5, -0.7]])
     target = torch.tensor([[1.0, 0.0, 3.0, -1.0, 0.3], [0.5, 2.0, 2.5, -2.0, 0.6]])
-    loss, w = C.c_learning_critic_loss(logits, target, n_next, gamma, w_max)
+    loss, w = ibc_c_learning.c_learning_critic_loss(logits, target, n_next, gamma, w_max)
 
     sig = lambda z: 1.0 / (1.0 + math.exp(-z))  # noqa: E731
     total = 0.0
@@ -80,25 +80,26 @@ def test_critic_loss_equals_the_formula_on_a_hand_computed_batch():
 
 def test_buffer_split_next_positives_and_replay_marginal_negatives():
     rng = np.random.default_rng(0)
-    buf = C.CLearningReplayBuffer(100, 3, 2, 1, 0.5, rng)
+    buf = ibc_c_learning.CLearningReplayBuffer(100, 3, 2, 1, 0.5, rng)
     obs = np.arange(30, dtype=float).reshape(10, 3)
     ag = obs[:, :2] + 0.5
     buf.add_attempt(obs, ag, np.zeros((10, 1)), obs + 100, ag + 100)
     b = buf.sample(16)
     assert b["n_next"] == 8
-    i = b["index"]
-    np.testing.assert_array_equal(b["goal"][:8], buf.next_ag[i[:8]])
+    i = (b["x"][:, 0] // 3).astype(int)  # the row each sample came from: obs[i, 0] = 3 i
+    goal = b["x"][:, 3:]
+    np.testing.assert_array_equal(goal[:8], buf.next_ag[i[:8]])
     # random goals are achieved goals of the batch's own random rows, shuffled
-    assert sorted(map(tuple, b["goal"][8:])) == sorted(map(tuple, buf.ag[i[8:]]))
-    np.testing.assert_array_equal(b["x"][:, 3:], b["goal"])
+    assert sorted(map(tuple, goal[8:])) == sorted(map(tuple, buf.ag[i[8:]]))
+    np.testing.assert_array_equal(b["x_next"][:, 3:], goal)
     np.testing.assert_array_equal(b["x_next"][:, :3], buf.next_obs[i])
 
 
-class CorruptRewardEnv(E.ResetFreeGoalEnv):
+class CorruptRewardEnv(envs_reset_free.ResetFreeGoalEnv):
     """PointUMaze whose rewards -- from step() and from compute_reward() -- are garbage."""
 
     def __init__(self):
-        super().__init__(E.TASKS["PointUMaze"], E.PointUMazeCore(), episodic=False, seed=0)
+        super().__init__(envs_reset_free.TASKS["PointUMaze"], envs_reset_free.PointUMazeCore(), episodic=False, seed=0)
         self.garbage = np.random.default_rng(123)
 
     def step(self, action):
@@ -112,22 +113,22 @@ class CorruptRewardEnv(E.ResetFreeGoalEnv):
 def final_losses(module, env, tmp_path, **kw):
     args = module.Args(env_id="PointUMaze", total_timesteps=260, eval_frequency=10**6, num_eval_episodes=1,
                        critic_hidden_dim=16, actor_hidden_dim=16, batch_size=16, learning_starts=60,
-                       random_steps=30, log_frequency=10**6, seed=3, **kw)
+                       random_steps=30, log_frequency=260, seed=3, **kw)
     torch.manual_seed(0)
-    stats = module.train(args, env=env, eval_env=E.make_eval_env("PointUMaze"))
-    return stats["losses"]
+    run_dir = module.train(args, env=env, eval_env=envs_reset_free.make_eval_env("PointUMaze"))["run_dir"]
+    return {tag: values[-1][1] for tag, values in read_scalars(run_dir).items() if tag.startswith("losses/")}
 
 
 @pytest.mark.parametrize("goal_space", ["state", "task"])
 def test_learner_never_reads_the_reward(tmp_path, monkeypatch, goal_space):
     monkeypatch.chdir(tmp_path)
-    clean = final_losses(C, E.make_env("PointUMaze", seed=0), tmp_path, goal_space=goal_space)
-    corrupt = final_losses(C, CorruptRewardEnv(), tmp_path, goal_space=goal_space)
-    assert clean["forward"] and clean == corrupt
+    clean = final_losses(ibc_c_learning, envs_reset_free.make_env("PointUMaze", seed=0), tmp_path, goal_space=goal_space)
+    corrupt = final_losses(ibc_c_learning, CorruptRewardEnv(), tmp_path, goal_space=goal_space)
+    assert "losses/forward_critic_loss" in clean and clean == corrupt
     # control: the SAC learner does read rewards, and the same corruption changes its losses
-    clean_sac = final_losses(S, E.make_env("PointUMaze", seed=0), tmp_path)
-    corrupt_sac = final_losses(S, CorruptRewardEnv(), tmp_path)
-    assert clean_sac["forward"]["qf_loss"] != corrupt_sac["forward"]["qf_loss"]
+    clean_sac = final_losses(ibc_sac_continuous, envs_reset_free.make_env("PointUMaze", seed=0), tmp_path)
+    corrupt_sac = final_losses(ibc_sac_continuous, CorruptRewardEnv(), tmp_path)
+    assert clean_sac["losses/forward_qf_loss"] != corrupt_sac["losses/forward_qf_loss"]
 
 
 class ScriptedAgent:
@@ -142,23 +143,23 @@ class ScriptedAgent:
 
 
 def test_normalized_distance_on_a_scripted_episode():
-    env = E.make_eval_env("TabletopManipulation", seed=0)
-    probe = E.make_eval_env("TabletopManipulation", seed=0)
+    env = envs_reset_free.make_eval_env("TabletopManipulation", seed=0)
+    probe = envs_reset_free.make_eval_env("TabletopManipulation", seed=0)
     obs0, _ = probe.reset()  # same seed: the same goal the evaluation will draw
     d0 = np.linalg.norm(obs0["achieved_goal"] - obs0["desired_goal"])
-    success, ret, dist, _ = C.evaluate(ScriptedAgent(5), env, 1)
+    success, ret, dist, _ = ibc_c_learning.evaluate(ScriptedAgent(5), env, 1)
     assert not success and ret == -200.0
     # hand moved 5 x 0.2 = 1.0 along x; mug untouched
     assert dist == pytest.approx(math.sqrt(1.0 + d0**2) / d0, rel=1e-12)
-    env = E.make_eval_env("TabletopManipulation", seed=0)
-    assert C.evaluate(ScriptedAgent(0), env, 3)[2] == pytest.approx(1.0)
+    env = envs_reset_free.make_eval_env("TabletopManipulation", seed=0)
+    assert ibc_c_learning.evaluate(ScriptedAgent(0), env, 3)[2] == pytest.approx(1.0)
 
 
 def test_value_proxy_range_and_monotonicity():
-    task = E.TASKS["FetchReach"]
-    args = C.Args(critic_hidden_dim=16, actor_hidden_dim=16)
-    agent = C.CLearningAgent(task.observation_dim + task.goal_dim, task.action_dim, args, torch.device("cpu"))
-    fn = C.make_value_fn(agent, task, num_samples=4, gamma=0.99, goal_of=task.phi_f_of)
+    task = envs_reset_free.TASKS["FetchReach"]
+    args = ibc_c_learning.Args(critic_hidden_dim=16, actor_hidden_dim=16)
+    agent = ibc_c_learning.CLearningAgent(task.observation_dim + task.goal_dim, task.action_dim, args, torch.device("cpu"))
+    fn = ibc_c_learning.make_value_fn(agent, task, num_samples=4, gamma=0.99, goal_of=task.phi_f_of)
     states = np.random.default_rng(0).normal(size=(10, 5, task.observation_dim))
     v = fn(states[:, 0], states, np.ones((10, 5), bool))
     assert v.shape == (50,) and (v <= 0).all() and (v >= -100).all()
@@ -172,7 +173,7 @@ def test_value_proxy_range_and_monotonicity():
 
 
 def test_classifier_many_actions_matches_per_action_calls():
-    clf = C.Classifier(7, 3, 16, 2)
+    clf = ibc_c_learning.Classifier(7, 3, 16, 2)
     x, acts = torch.randn(5, 7), torch.rand(4, 5, 3) * 2 - 1
     torch.testing.assert_close(clf.forward_many_actions(x, acts), torch.stack([clf(x, acts[m]) for m in range(4)], 1))
 
@@ -188,23 +189,23 @@ def test_smoke_task_goal_space(tmp_path, env_id):
 
 def test_state_goal_space_lifts_goals_to_the_evaluation_goal_states():
     """In 'state' the classifier sees whole observations; the eval goal becomes EARL's goal state."""
-    door = E.TASKS["SawyerDoor"]
-    env = E.make_eval_env("SawyerDoor", seed=0)
+    door = envs_reset_free.TASKS["SawyerDoor"]
+    env = envs_reset_free.make_eval_env("SawyerDoor", seed=0)
     obs, _ = env.reset()
-    view = C.goal_space_view(door, "state", obs["observation"])
+    view = ibc_c_learning.goal_space_view(door, "state", obs["observation"])
     seen = view(obs, "forward")
     np.testing.assert_allclose(seen["desired_goal"], [0.29072163, 0.74286009, 0.10003595, 1.0,
                                                       0.29072163, 0.74286009, 0.10003595])
     np.testing.assert_array_equal(seen["achieved_goal"], obs["observation"])
-    table = E.TASKS["TabletopManipulation"]
+    table = envs_reset_free.TASKS["TabletopManipulation"]
     g = np.array([0.0, 0.0, -2.5, 1.0])
     np.testing.assert_array_equal(table.goal_state(g, "forward", np.zeros(6)), [0, 0, -2.5, 1.0, -1, -1])
     # auxiliary: the reference state with the agent at the goal; phi of a lifted goal is the goal
-    for env_id, task in E.TASKS.items():
-        ref = E.sample_initial_observations(env_id, 1, seed=0)[0][0]
-        for mode in E.MODES:
+    for env_id, task in envs_reset_free.TASKS.items():
+        ref = envs_reset_free.sample_initial_observations(env_id, 1, seed=0)[0][0]
+        for mode in envs_reset_free.MODES:
             goal = task.phi(ref, mode) + 0.01 * (np.arange(task.goal_dim) < len(task.phi_f if mode == "forward" else task.phi_a))
             lifted = task.goal_state(goal, mode, ref)
             assert lifted.shape == (task.observation_dim,)
             np.testing.assert_allclose(task.phi(lifted, mode), goal, err_msg=f"{env_id} {mode}")
-    assert C.goal_space_view(door, "task", None)(obs, "forward") is obs
+    assert ibc_c_learning.goal_space_view(door, "task", None)(obs, "forward") is obs

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-import envs_reset_free as E
-import ibc_sac_continuous as I
-from helpers import TINY, read_events, run_script, without_curriculum_flags
+import envs_reset_free
+import ibc_sac_continuous
+from helpers import TINY, read_attempts, read_events, read_scalars, run_script, without_curriculum_flags
 
 SCRIPT = "ibc_sac_continuous.py"
 BASE_TAGS = {"eval/success_rate", "eval/return", "eval/deployed_policy_metric", "charts/SPS",
@@ -47,11 +47,11 @@ def check_run(tmp_path, extra, curriculum=True, auxiliary=True):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env_id", E.ALL_ENV_IDS)
+@pytest.mark.parametrize("env_id", envs_reset_free.ALL_ENV_IDS)
 def test_smoke_every_env(tmp_path, env_id):
     # an auxiliary buffer fills only once its first attempt ends: with 200-step door attempts
     # the auxiliary agent of a 600-step run never gets to update
-    check_run(tmp_path, ["--env-id", env_id], auxiliary=True if E.TASKS[env_id].attempt_length > 100 else "updated")
+    check_run(tmp_path, ["--env-id", env_id], auxiliary=True if envs_reset_free.TASKS[env_id].attempt_length > 100 else "updated")
 
 
 @pytest.mark.parametrize(
@@ -130,7 +130,7 @@ def marked_buffer(env, mode, attempts=((0, 7), (1, 3), (2, 11)), capacity=1000):
     """A buffer whose next achieved goals encode (attempt, t) so relabels can be traced."""
     task = env.task
     rng = np.random.default_rng(0)
-    buf = I.HERReplayBuffer(capacity, task.observation_dim, task.goal_dim, task.action_dim,
+    buf = ibc_sac_continuous.HERReplayBuffer(capacity, task.observation_dim, task.goal_dim, task.action_dim,
                             lambda ag, g: env.compute_reward(ag, g, {"mode": mode}), 4, rng)
     for a, n in attempts:
         next_ag = np.zeros((n, task.goal_dim))
@@ -144,29 +144,35 @@ def marked_buffer(env, mode, attempts=((0, 7), (1, 3), (2, 11)), capacity=1000):
     return buf
 
 
-@pytest.mark.parametrize("mode", E.MODES)
+def split_batch(batch, task):
+    """A batch as the agent reads it: (observation, next achieved goal, goal) of each row."""
+    o, g = task.observation_dim, task.goal_dim
+    return batch["x"][:, :o], batch["x_next"][:, o:o + g], batch["x"][:, o + g:]
+
+
+@pytest.mark.parametrize("mode", envs_reset_free.MODES)
 def test_her_relabelled_rewards_equal_compute_reward(mode):
-    env = E.make_env("FetchPush")
+    env = envs_reset_free.make_env("FetchPush")
     env.reset()
     buf = marked_buffer(env, mode)
     for _ in range(20):
         b = buf.sample(64)
-        i = b["index"]
-        expected = env.compute_reward(buf.next_ag[i], b["goal"], {"mode": mode})
+        next_ag, goal = split_batch(b, env.task)[1:]
+        expected = env.compute_reward(next_ag, goal, {"mode": mode})
         np.testing.assert_array_equal(b["reward"], expected.astype(np.float32))
         # the relabelled part contains successes (goal = a later achieved goal can be the next one)
         assert (b["reward"] == 0).any()
 
 
 def test_her_goals_come_from_later_states_of_the_same_attempt():
-    env = E.make_env("PointUMaze")
+    env = envs_reset_free.make_env("PointUMaze")
     buf = marked_buffer(env, "forward")
     b = buf.sample(5000)
-    i = b["index"]
+    obs, _, goal = split_batch(b, env.task)
     n_relabel = int(round(5000 * 4 / 5))
-    kept, relabelled = b["goal"][n_relabel:], b["goal"][:n_relabel]
+    kept, relabelled = goal[n_relabel:], goal[:n_relabel]
     assert (kept == 99.0).all(), "a fraction 1/(k+1) keeps its commanded goal"
-    attempt_of_i, t_of_i = buf.obs[i[:n_relabel], 0], buf.obs[i[:n_relabel], 1]
+    attempt_of_i, t_of_i = obs[:n_relabel, 0], obs[:n_relabel, 1]
     np.testing.assert_array_equal(relabelled[:, 0], attempt_of_i)  # same attempt
     assert (relabelled[:, 1] >= t_of_i).all()  # next_ag[j], j >= t: states s_{t+1} ... s_T
     # and every later state is reachable: for t = 0 of the 11-step attempt, all of 0..10 occur
@@ -175,22 +181,22 @@ def test_her_goals_come_from_later_states_of_the_same_attempt():
 
 
 def test_her_respects_ring_buffer_wraparound():
-    env = E.make_env("PointUMaze")
+    env = envs_reset_free.make_env("PointUMaze")
     buf = marked_buffer(env, "forward", attempts=((0, 7), (1, 6), (2, 6)), capacity=12)
     b = buf.sample(4000)
     n = int(round(4000 * 0.8))
-    i = b["index"][:n]
-    np.testing.assert_array_equal(b["goal"][:n, 0], buf.obs[i, 0])
+    obs, _, goal = split_batch(b, env.task)
+    np.testing.assert_array_equal(goal[:n, 0], obs[:n, 0])
     assert set(np.unique(buf.obs[:, 0])) == {1.0, 2.0}, "attempt 0 was overwritten"
 
 
-class ScriptedEnv(E.ResetFreeGoalEnv):
+class ScriptedEnv(envs_reset_free.ResetFreeGoalEnv):
     """PointUMaze whose attempt outcomes are scripted: attempt number n succeeds at its 3rd step
     iff n is in ``successes``."""
 
     def __init__(self, successes):
-        task = E.TASKS["PointUMaze"]
-        super().__init__(task, E.PointUMazeCore(), episodic=False, seed=0)
+        task = envs_reset_free.TASKS["PointUMaze"]
+        super().__init__(task, envs_reset_free.PointUMazeCore(), episodic=False, seed=0)
         self.successes, self.attempt_no, self.t_in_attempt = set(successes), 0, 0
 
     def set_goal(self, goal, mode="forward"):
@@ -207,22 +213,22 @@ class ScriptedEnv(E.ResetFreeGoalEnv):
 
 
 def scripted_run(successes, steps, **flags):
-    args = I.Args(env_id="PointUMaze", total_timesteps=steps, eval_frequency=10**6, num_eval_episodes=1,
+    args = ibc_sac_continuous.Args(env_id="PointUMaze", total_timesteps=steps, eval_frequency=10**6, num_eval_episodes=1,
                   critic_hidden_dim=16, actor_hidden_dim=16, batch_size=16, curriculum_pool_size=20,
                   num_curriculum_goals=5, curriculum_update_frequency=2, learning_starts=50, random_steps=20,
                   log_frequency=10**6, **flags)
     env = ScriptedEnv(successes)
-    stats = I.train(args, env=env, eval_env=E.make_eval_env("PointUMaze"))
-    return [(m, s) for m, s, _ in stats["attempts"]], stats
+    run_dir = ibc_sac_continuous.train(args, env=env, eval_env=envs_reset_free.make_eval_env("PointUMaze"))["run_dir"]
+    return [(m, s) for m, s, _ in read_attempts(run_dir)], run_dir
 
 
 def test_switching_rule_against_a_scripted_env(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     # attempt numbers: 1 F success, 2 F success, 3 F fail, 4 A fail, 5 F fail, 6 A success, 7 F success
-    attempts, stats = scripted_run({1, 2, 6, 7}, 3 + 3 + 100 + 100 + 100 + 3 + 3)
+    attempts, run_dir = scripted_run({1, 2, 6, 7}, 3 + 3 + 100 + 100 + 100 + 3 + 3)
     assert attempts == [("forward", True), ("forward", True), ("forward", False), ("auxiliary", False),
                         ("forward", False), ("auxiliary", True), ("forward", True)]
-    assert stats["curriculum_updates"] == 2  # after forward attempts 2 and 4
+    assert len(read_scalars(run_dir)["curriculum/update_seconds"]) == 2  # after forward attempts 2 and 4
 
 
 def test_always_auxiliary_after_every_forward_attempt(tmp_path, monkeypatch):
@@ -232,16 +238,16 @@ def test_always_auxiliary_after_every_forward_attempt(tmp_path, monkeypatch):
 
 
 def test_next_mode_table():
-    assert I.next_mode("forward", True, True, False) == "forward"
-    assert I.next_mode("forward", False, True, False) == "auxiliary"
-    assert I.next_mode("auxiliary", False, True, False) == "forward"
-    assert I.next_mode("auxiliary", True, True, True) == "forward"
-    assert I.next_mode("forward", True, True, True) == "auxiliary"
-    assert I.next_mode("forward", False, False, False) == "forward"
+    assert ibc_sac_continuous.next_mode("forward", True, True, False) == "forward"
+    assert ibc_sac_continuous.next_mode("forward", False, True, False) == "auxiliary"
+    assert ibc_sac_continuous.next_mode("auxiliary", False, True, False) == "forward"
+    assert ibc_sac_continuous.next_mode("auxiliary", True, True, True) == "forward"
+    assert ibc_sac_continuous.next_mode("forward", True, True, True) == "auxiliary"
+    assert ibc_sac_continuous.next_mode("forward", False, False, False) == "forward"
 
 
 def test_curriculum_cost_hand_computed():
-    task = E.TASKS["PointUMaze"]  # phi_f = phi_a = (x, y)
+    task = envs_reset_free.TASKS["PointUMaze"]  # phi_f = phi_a = (x, y)
 
     def st(*xy):
         s = np.zeros((len(xy), 7))
@@ -254,7 +260,7 @@ def test_curriculum_cost_hand_computed():
     target_inits = st((0, 0), (1, 1))
     target_goals = np.array([[3.0, 4.0], [0.0, 0.0]])
     c, scale = 3.0, 0.1
-    cost, t_star = I.curriculum_cost(task, states, mask, values, target_inits, target_goals, c, scale)
+    cost, t_star = ibc_sac_continuous.curriculum_cost(task, states, mask, values, target_inits, target_goals, c, scale)
     # traj 0, target 0: t=0: 5 + 1 = 6; t=1: 0 + 5 = 5 -> 5 (t*=1); init term |(0,0)-(0,0)| = 0
     # traj 0, target 1: t=0: 0 + 1 = 1; t=1: 5 + 5 = 10 -> 1 (t*=0); init term |(0,0)-(1,1)| = sqrt 2
     # traj 1, target 0: only t=0: |(1,0)-(3,4)| = sqrt 20, + 2 ; init term |(1,0)-(0,0)| = 1
@@ -265,17 +271,17 @@ def test_curriculum_cost_hand_computed():
 
 
 def make_curriculum(task_id="PointUMaze", k=5, seed=0):
-    task = E.TASKS[task_id]
-    args = I.Args(env_id=task_id, num_curriculum_goals=k)
-    obs, goals = E.sample_initial_observations(task_id, k, seed=seed)
+    task = envs_reset_free.TASKS[task_id]
+    args = ibc_sac_continuous.Args(env_id=task_id, num_curriculum_goals=k)
+    obs, goals = envs_reset_free.sample_initial_observations(task_id, k, seed=seed)
     rng = np.random.default_rng(seed)
     tg = task.target_goal_set(seed)[np.arange(k) % len(task.target_goals)] if task.target_goals else goals
-    cur = I.BidirectionalCurriculum(task, args, obs, tg, 10.0, rng)
+    cur = ibc_sac_continuous.BidirectionalCurriculum(task, args, obs, tg, 10.0, rng)
     return task, cur
 
 
 def random_pool(task, n, rng, length=6):
-    pool = I.TrajectoryPool(100, task)
+    pool = ibc_sac_continuous.TrajectoryPool(100, task)
     while len(pool) < n:
         s = np.zeros((length, task.observation_dim))
         s[:, :2] = rng.uniform(-2, 10, 2) + np.cumsum(rng.normal(size=(length, 2)), axis=0)
@@ -283,12 +289,25 @@ def random_pool(task, n, rng, length=6):
     return pool
 
 
+def match(task, cur, pool, value_fn):
+    """The matching the curriculum's update runs, called directly: (chosen trajectories, t*)."""
+    states, mask = pool.padded()
+    chosen, t_star, _, _ = ibc_sac_continuous.match_curriculum(task, states, mask, value_fn, cur.target_inits, cur.target_goals,
+                                              cur.args.curriculum_c, cur.value_scale, -1.0 / (1.0 - cur.args.gamma))
+    return chosen, t_star
+
+
 def test_one_state_per_trajectory_in_the_chosen_goals():
     task, cur = make_curriculum(k=5)
     rng = np.random.default_rng(1)
     pool = random_pool(task, 12, rng)
-    out = cur.update(pool, lambda s0, states, mask: -rng.uniform(0, 100, mask.sum()))
-    chosen, t = cur.last_choice
+    value = {}
+
+    def value_fn(s0, states, mask):  # random, but the same for a state however often it is asked
+        return np.array([value.setdefault(s.tobytes(), -rng.uniform(0, 100)) for s in states[mask]])
+
+    chosen, t = match(task, cur, pool, value_fn)
+    out = cur.update(pool, value_fn)
     assert len(set(chosen.tolist())) == 5, "distinct trajectories"
     trajs = list(pool.trajectories)
     for j in range(5):
@@ -301,20 +320,19 @@ def test_small_pool_is_repeated_only_as_needed():
     task, cur = make_curriculum(k=5)
     rng = np.random.default_rng(2)
     pool = random_pool(task, 2, rng)
-    cur.update(pool, lambda s0, states, mask: np.zeros(mask.sum()))
-    chosen, _ = cur.last_choice
+    chosen, _ = match(task, cur, pool, lambda s0, states, mask: np.zeros(mask.sum()))
     counts = np.bincount(chosen, minlength=2)
     assert counts.max() <= math.ceil(5 / 2)
 
 
 def test_value_fn_is_one_batched_pass_and_clipped():
-    task = E.TASKS["FetchReach"]
-    args = I.Args(critic_hidden_dim=16, actor_hidden_dim=16)
-    agent = I.SACAgent(task.observation_dim + 2 * task.goal_dim, task.action_dim, args, torch.device("cpu"))
+    task = envs_reset_free.TASKS["FetchReach"]
+    args = ibc_sac_continuous.Args(critic_hidden_dim=16, actor_hidden_dim=16)
+    agent = ibc_sac_continuous.SACAgent(task.observation_dim + 2 * task.goal_dim, task.action_dim, args, torch.device("cpu"))
     calls = []
     orig = agent.actor.forward
     agent.actor.forward = lambda x: (calls.append(x.shape[0]), orig(x))[1]
-    fn = I.make_value_fn(agent, task, num_samples=3, gamma=0.99, chunk=256)
+    fn = ibc_sac_continuous.make_value_fn(agent, task, num_samples=3, gamma=0.99, chunk=256)
     states = np.random.default_rng(0).normal(size=(40, 9, task.observation_dim))
     mask = np.ones((40, 9), bool)
     mask[:, 7:] = False
@@ -324,8 +342,8 @@ def test_value_fn_is_one_batched_pass_and_clipped():
 
 
 def test_sac_update_changes_parameters_and_follows_the_temperature_rule():
-    args = I.Args(critic_hidden_dim=16, actor_hidden_dim=16, init_temperature=0.5, temperature_lr=1e-2)
-    agent = I.SACAgent(8, 2, args, torch.device("cpu"))
+    args = ibc_sac_continuous.Args(critic_hidden_dim=16, actor_hidden_dim=16, init_temperature=0.5, temperature_lr=1e-2)
+    agent = ibc_sac_continuous.SACAgent(8, 2, args, torch.device("cpu"))
     rng = np.random.default_rng(0)
     batch = {"x": rng.normal(size=(32, 8)).astype(np.float32), "action": rng.uniform(-1, 1, (32, 2)).astype(np.float32),
              "reward": -np.ones(32, np.float32), "x_next": rng.normal(size=(32, 8)).astype(np.float32)}
@@ -339,13 +357,13 @@ def test_sac_update_changes_parameters_and_follows_the_temperature_rule():
     assert "actor_loss" not in losses
     alpha = agent.alpha
     losses = agent.update(batch, global_step=4)
-    g = float(losses["alpha_loss"]) / float(losses["alpha"])
-    assert agent.alpha == pytest.approx(np.clip(alpha - 1e-2 * g, 1e-3, 0.5))
+    entropy_gap = float(losses["entropy"]) - agent.target_entropy
+    assert agent.alpha == pytest.approx(np.clip(alpha - 1e-2 * entropy_gap, 1e-3, 0.5))
     assert agent.alpha <= 0.5
 
 
 def test_fused_critic_matches_two_separate_heads():
-    critic = I.Critic(6, 2, 8, 16, 2)
+    critic = ibc_sac_continuous.Critic(6, 2, 8, 16, 2)
     x, a = torch.randn(5, 6), torch.randn(5, 2)
     q = critic(x, a)
     h = torch.cat([critic.trunk(x), a], -1)
@@ -360,6 +378,6 @@ def test_fused_critic_matches_two_separate_heads():
 
 
 def test_critic_many_actions_matches_per_action_calls():
-    critic = I.Critic(6, 2, 8, 16, 3)
+    critic = ibc_sac_continuous.Critic(6, 2, 8, 16, 3)
     x, acts = torch.randn(5, 6), torch.rand(4, 5, 2) * 2 - 1
     torch.testing.assert_close(critic.forward_many_actions(x, acts), torch.stack([critic(x, acts[m]) for m in range(4)], 1))

@@ -14,7 +14,7 @@ import pytest
 import envs_reset_free
 import ibc_c_learning
 import ibc_sac_continuous
-from helpers import ROOT, TINY, read_events, run_script
+from helpers import ROOT, TINY, read_attempts, read_events, run_script
 
 SCRIPTS = ["ibc_sac_continuous.py", "ibc_c_learning.py"]
 MODULES = {"ibc_sac_continuous.py": ibc_sac_continuous, "ibc_c_learning.py": ibc_c_learning}
@@ -259,6 +259,6 @@ def test_oracle_episodes_last_the_evaluation_horizon(tmp_path, monkeypatch):
     args = ibc_sac_continuous.Args(env_id="TabletopManipulation", total_timesteps=700, eval_frequency=10**6,
                                    num_eval_episodes=1, learning_starts=600, random_steps=700, oracle=True,
                                    critic_hidden_dim=16, actor_hidden_dim=16, batch_size=16)
-    stats = ibc_sac_continuous.train(args)
-    lengths = [n for _, succeeded, n in stats["attempts"] if not succeeded]
+    run_dir = ibc_sac_continuous.train(args)["run_dir"]
+    lengths = [n for _, succeeded, n in read_attempts(run_dir) if not succeeded]
     assert lengths and max(lengths) == task.eval_horizon

@@ -14,7 +14,7 @@ import torch
 
 import ibc_c_learning
 import ibc_sac_continuous
-from helpers import ROOT, TINY, read_events
+from helpers import ROOT, TINY, read_attempts, read_events
 
 TINY_KW = dict(critic_hidden_dim=32, actor_hidden_dim=32, batch_size=32, curriculum_pool_size=20,
                num_curriculum_goals=5, curriculum_update_frequency=2, eval_frequency=200, num_eval_episodes=2,
@@ -68,10 +68,10 @@ def scalars(run_dir):
     return {t: [(e.step, e.value) for e in ea.Scalars(t)] for t in ea.Tags()["scalars"] if t not in TIMING_TAGS}
 
 
-def stop_inside(stats, mode):
+def stop_inside(run_dir, mode):
     """A step in the middle of the first ``mode`` attempt after the learning starts."""
     start = 0
-    for m, _, n in stats["attempts"]:
+    for m, _, n in read_attempts(run_dir):
         if m == mode and n >= 3 and start > TINY_KW["learning_starts"] and start + n < TOTAL - 20:
             return start + n // 2
         start += n
@@ -87,18 +87,18 @@ CASES = [(ibc_sac_continuous, "FetchReach", "auxiliary"), (ibc_sac_continuous, "
 def test_resume_is_bit_identical(tmp_path, monkeypatch, module, env_id, mode):
     monkeypatch.chdir(tmp_path)
     kw = dict(env_id=env_id) | ({"curriculum": True} if module is ibc_c_learning else {})
-    straight = train(module, "straight", TOTAL, **kw)
-    stop = stop_inside(straight, mode)
+    train(module, "straight", TOTAL, **kw)
+    stop = stop_inside("runs/straight", mode)
     train(module, "split", stop, **kw)
     ckpts = sorted(os.listdir("runs/split"))
     assert f"checkpoint_{stop:012d}.pt" in ckpts
-    resumed = train(module, "split", TOTAL, **kw)
+    train(module, "split", TOTAL, **kw)
     a = module.load_checkpoint(f"runs/straight/checkpoint_{TOTAL:012d}.pt")
     b = module.load_checkpoint(f"runs/split/checkpoint_{TOTAL:012d}.pt")
     assert_same_checkpoint(a, b)
     assert eval_rows("runs/straight") == eval_rows("runs/split")
     assert scalars("runs/straight") == scalars("runs/split")
-    assert straight["losses"] == resumed["losses"]
+    assert read_attempts("runs/straight") == read_attempts("runs/split")
     assert len(os.listdir("runs/split")) - len([f for f in os.listdir("runs/split") if not f.startswith("checkpoint")]) == 2
 
 

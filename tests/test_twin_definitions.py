@@ -7,10 +7,12 @@ import os
 
 from helpers import ROOT
 
-TWINS = ["TrajectoryPool", "goal_distances", "pool_values", "value_bias_scale", "curriculum_cost", "BidirectionalCurriculum",
+TWINS = ["TrajectoryPool", "goal_distances", "initial_state_distances", "pool_values", "value_bias_scale", "curriculum_cost",
+         "match_curriculum", "BidirectionalCurriculum", "target_pairs", "TaskGoals", "draw_goal",
          "goals_image", "next_mode", "Diverged", "check_finite", "mlp", "EnsembleLinear", "available_memory_bytes",
          "check_memory", "parse_step_counts", "checkpoint_step", "list_checkpoints", "latest_checkpoint",
-         "write_checkpoint", "load_checkpoint", "to_plain", "from_plain", "open_eval_csv", "check_resume",
+         "write_checkpoint", "load_checkpoint", "to_plain", "from_plain", "open_csv", "check_resume", "RunLog",
+         "StopSignals", "save_model", "make_checkpoint", "restore_checkpoint",
          "variant_name", "default_run_name", "format_duration", "main"]
 
 
