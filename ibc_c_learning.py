@@ -165,21 +165,10 @@ def glorot_init(module):
             module.bias.zero_()
 
 
-class EnsembleLinear(nn.Module):
-    """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
-
-    def __init__(self, ensemble_size, in_dim, out_dim):
-        super().__init__()
-        self.weight = nn.Parameter(torch.empty(ensemble_size, in_dim, out_dim))
-        self.bias = nn.Parameter(torch.zeros(ensemble_size, 1, out_dim))
-
-    def forward(self, x):
-        return torch.baddbmm(self.bias, x, self.weight)
-
-
 class Classifier(nn.Module):
-    """Twin classifiers C_k(s, a, g) = sigmoid(logit_k) as one fused ensemble.  Returns logits
-    (num_c, B): everything downstream works in logit space, which is numerically stable."""
+    """Twin classifiers C_k(s, a, g) = sigmoid(logit_k), two MLPs on [x, a] run side by side as
+    one ensemble (EnsembleLinear, in the speed machinery near the end of the file).  Returns
+    logits (num_c, B): everything downstream works in logit space, which is numerically stable."""
 
     def __init__(self, in_dim, act_dim, hidden_dim, depth, num_c=2):
         super().__init__()
@@ -197,20 +186,6 @@ class Classifier(nn.Module):
                 h = F.relu(h)
         return h.squeeze(-1)
 
-    def forward_many_actions(self, x, actions):
-        """Logits for M actions per state, actions (M, B, A) -> (num_c, M, B); the state part of
-        the first layer runs once per state (the curriculum's value pass)."""
-        first = self.layers[0]
-        n_x = x.shape[-1]
-        h_state = torch.baddbmm(first.bias, x.unsqueeze(0).expand(self.num_c, *x.shape), first.weight[:, :n_x])
-        m, b, a = actions.shape
-        h_action = torch.bmm(actions.reshape(1, m * b, a).expand(self.num_c, m * b, a), first.weight[:, n_x:])
-        h = F.relu(h_action.view(self.num_c, m, b, -1) + h_state.unsqueeze(1)).view(self.num_c, m * b, -1)
-        for i, layer in enumerate(self.layers[1:]):
-            h = layer(h)
-            if i < len(self.layers) - 2:
-                h = F.relu(h)
-        return h.view(self.num_c, m, b)
 
 
 class Actor(nn.Module):
@@ -275,11 +250,14 @@ class CLearningAgent:
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), **adam)
         self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), **adam)
         self.num_updates = 0
-        self.autocast = dict(device_type=device.type, dtype=torch.bfloat16, enabled=args.bf16)
+
+    def mixed_precision(self):
+        """bf16 autocast of the network matmuls with --bf16 (fast on CPUs with AMX or avx512_bf16), else a no-op."""
+        return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.args.bf16)
 
     @torch.no_grad()
     def act(self, x: np.ndarray, deterministic: bool) -> np.ndarray:
-        with torch.autocast(**self.autocast):
+        with self.mixed_precision():
             mu, log_std = self.actor(torch.as_tensor(x, dtype=torch.float32, device=self.device).unsqueeze(0))
         mu, log_std = mu.float(), log_std.float()
         a = torch.tanh(mu) if deterministic else Actor.squash(mu, log_std, torch.randn_like(mu))[0]
@@ -291,10 +269,10 @@ class CLearningAgent:
     def critic_loss(self, batch):
         x, a, x_next = (torch.as_tensor(batch[k], dtype=torch.float32, device=self.device)
                         for k in ("x", "action", "x_next"))
-        with torch.no_grad(), torch.autocast(**self.autocast):
+        with torch.no_grad(), self.mixed_precision():
             a_next, _ = self.actor.sample(x_next)  # a' ~ pi(. | s', g) from the current actor
             target_logits = self.critic_target(x_next, a_next).float()
-        with torch.autocast(**self.autocast):
+        with self.mixed_precision():
             logits = self.critic(x, a).float()
         loss, w = c_learning_critic_loss(logits, target_logits, batch["n_next"], self.args.gamma, self.args.w_clipping)
         return loss, logits, w
@@ -310,7 +288,7 @@ class CLearningAgent:
         # 2. actor step on all rows, through the just-updated online classifiers; no entropy term
         if global_step % args.actor_update_frequency == 0 or self.num_updates == 0:
             x = torch.as_tensor(batch["x"], dtype=torch.float32, device=self.device)
-            with torch.autocast(**self.autocast):
+            with self.mixed_precision():
                 a_pi, logp = self.actor.sample(x)
                 min_logit = self.critic(x, a_pi).float().min(dim=0).values
             objective = torch.sigmoid(min_logit) if args.actor_loss == "C" else F.logsigmoid(min_logit)
@@ -738,13 +716,13 @@ def make_value_fn(agent: CLearningAgent, task, num_samples, gamma, goal_of, chun
         out = np.empty(len(x))
         for a in range(0, len(x), chunk):
             xb = torch.as_tensor(x[a:a + chunk], dtype=torch.float32, device=agent.device)
-            with torch.autocast(**agent.autocast):
+            with agent.mixed_precision():
                 mu, log_std = agent.actor(xb)
             mu, log_std = mu.float(), log_std.float()
             eps = torch.randn((num_samples,) + mu.shape, device=agent.device)
             act, _ = Actor.squash(mu, log_std, eps)  # (M, B, A)
-            with torch.autocast(**agent.autocast):
-                logit = agent.critic.forward_many_actions(xb, act).float().min(dim=0).values  # (M, B)
+            with agent.mixed_precision():
+                logit = logits_for_many_actions(agent.critic, xb, act).float().min(dim=0).values  # (M, B)
             classifier = torch.sigmoid(logit).mean(0)
             out[a:a + chunk] = (-(1.0 - classifier) / (1.0 - gamma)).cpu().numpy()
         return out
@@ -996,6 +974,40 @@ def train(args: Args, env=None, eval_env=None):
     if stop.received is not None:
         stop.report(next_step, last_checkpoint, args, run_name)
     return {"run_dir": run_dir, "stopped_by": stop.received and int(stop.received)}
+
+
+# =============================================================================================
+# Speed machinery (skip on a first read): the twin networks as one fused ensemble
+# =============================================================================================
+# The same fused form as ibc_sac_continuous.py's twin Q, for the reason measured there: on a
+# 2-core CPU at the paper's sizes, an update with both heads as one batched matmul per layer is
+# 2.5 % faster in fp32 and 25 % faster under --bf16 than with two separate nn.Sequential heads.
+class EnsembleLinear(nn.Module):
+    """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
+
+    def __init__(self, ensemble_size, in_dim, out_dim):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(ensemble_size, in_dim, out_dim))
+        self.bias = nn.Parameter(torch.zeros(ensemble_size, 1, out_dim))
+
+    def forward(self, x):
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+def logits_for_many_actions(classifier, x, actions):
+    """Logits for M actions per state, actions (M, B, A) -> (num_c, M, B); the state part of
+    the first layer runs once per state (the curriculum's value pass)."""
+    first = classifier.layers[0]
+    n_x = x.shape[-1]
+    h_state = torch.baddbmm(first.bias, x.unsqueeze(0).expand(classifier.num_c, *x.shape), first.weight[:, :n_x])
+    m, b, a = actions.shape
+    h_action = torch.bmm(actions.reshape(1, m * b, a).expand(classifier.num_c, m * b, a), first.weight[:, n_x:])
+    h = F.relu(h_action.view(classifier.num_c, m, b, -1) + h_state.unsqueeze(1)).view(classifier.num_c, m * b, -1)
+    for i, layer in enumerate(classifier.layers[1:]):
+        h = layer(h)
+        if i < len(classifier.layers) - 2:
+            h = F.relu(h)
+    return h.view(classifier.num_c, m, b)
 
 
 # =============================================================================================

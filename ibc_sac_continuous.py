@@ -170,20 +170,10 @@ def orthogonal_init(module):
             module.bias.zero_()
 
 
-class EnsembleLinear(nn.Module):
-    """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
-
-    def __init__(self, ensemble_size, in_dim, out_dim):
-        super().__init__()
-        self.weight = nn.Parameter(torch.empty(ensemble_size, in_dim, out_dim))
-        self.bias = nn.Parameter(torch.zeros(ensemble_size, 1, out_dim))
-
-    def forward(self, x):
-        return torch.baddbmm(self.bias, x, self.weight)
-
-
 class Critic(nn.Module):
-    """Twin Q as one fused ensemble: a shared trunk, then both Q heads in batched matmuls."""
+    """Twin Q: a shared trunk, then the two Q heads Q1, Q2 (each an MLP on [trunk(x), a]).  The
+    heads run side by side as one ensemble, one batched matmul per layer (EnsembleLinear, in the
+    speed machinery near the end of the file); forward returns (Q1, Q2) stacked, shape (2, B)."""
 
     def __init__(self, in_dim, act_dim, trunk_dim, hidden_dim, depth, num_q=2):
         super().__init__()
@@ -203,22 +193,6 @@ class Critic(nn.Module):
                 h = F.relu(h)
         return h.squeeze(-1)
 
-    def forward_many_actions(self, x, actions):
-        """Q for M actions per state, actions (M, B, A) -> (num_q, M, B).  The trunk and the state
-        part of the first layer run once per state, not once per action (the curriculum's value
-        pass evaluates 10 actions for each of ~50k pool states)."""
-        first = self.heads[0]
-        t = self.trunk(x)  # (B, trunk)
-        n_t = t.shape[-1]
-        h_state = torch.baddbmm(first.bias, t.unsqueeze(0).expand(self.num_q, *t.shape), first.weight[:, :n_t])
-        m, b, a = actions.shape
-        h_action = torch.bmm(actions.reshape(1, m * b, a).expand(self.num_q, m * b, a), first.weight[:, n_t:])
-        h = F.relu(h_action.view(self.num_q, m, b, -1) + h_state.unsqueeze(1)).view(self.num_q, m * b, -1)
-        for i, layer in enumerate(self.heads[1:]):
-            h = layer(h)
-            if i < len(self.heads) - 2:
-                h = F.relu(h)
-        return h.view(self.num_q, m, b)
 
 
 class Actor(nn.Module):
@@ -265,11 +239,14 @@ class SACAgent:
         self.alpha = args.init_temperature
         self.target_entropy = -float(act_dim)
         self.num_updates = 0
-        self.autocast = dict(device_type=device.type, dtype=torch.bfloat16, enabled=args.bf16)
+
+    def mixed_precision(self):
+        """bf16 autocast of the network matmuls with --bf16 (fast on CPUs with AMX or avx512_bf16), else a no-op."""
+        return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.args.bf16)
 
     @torch.no_grad()
     def act(self, x: np.ndarray, deterministic: bool) -> np.ndarray:
-        with torch.autocast(**self.autocast):
+        with self.mixed_precision():
             mu, log_std = self.actor(torch.as_tensor(x, dtype=torch.float32, device=self.device).unsqueeze(0))
         mu, log_std = mu.float(), log_std.float()
         a = torch.tanh(mu) if deterministic else Actor.squash(mu, log_std, torch.randn_like(mu))[0]
@@ -286,11 +263,11 @@ class SACAgent:
         # ---- critic: y = r + gamma * (min Q'(s', a') - alpha log pi(a'|s')) --------------------
         # No (1 - done) mask: in the reset-free stream an attempt that reaches its goal does not
         # end the MDP: the agent keeps acting from that state, so the target always bootstraps.
-        with torch.no_grad(), torch.autocast(**self.autocast):
+        with torch.no_grad(), self.mixed_precision():
             a_next, logp_next = self.actor.sample(x_next)
             q_next = self.critic_target(x_next, a_next).float().min(dim=0).values
             y = r + args.gamma * (q_next - self.alpha * logp_next)
-        with torch.autocast(**self.autocast):
+        with self.mixed_precision():
             q = self.critic(x, a).float()
         qf_loss = F.mse_loss(q[0], y) + F.mse_loss(q[1], y)
         self.critic_optimizer.zero_grad(set_to_none=True)
@@ -300,7 +277,7 @@ class SACAgent:
 
         # ---- actor and temperature, on the global step's parity (first call forced) ----------
         if global_step % args.actor_update_frequency == 0 or self.num_updates == 0:
-            with torch.autocast(**self.autocast):
+            with self.mixed_precision():
                 a_pi, logp = self.actor.sample(x)
                 q_pi = self.critic(x, a_pi).float().min(dim=0).values
             actor_loss = (self.alpha * logp - q_pi).mean()
@@ -720,13 +697,13 @@ def make_value_fn(agent: SACAgent, task, num_samples, gamma, chunk=512):
         out = np.empty(len(x))
         for a in range(0, len(x), chunk):
             xb = torch.as_tensor(x[a:a + chunk], dtype=torch.float32, device=agent.device)
-            with torch.autocast(**agent.autocast):
+            with agent.mixed_precision():
                 mu, log_std = agent.actor(xb)
             mu, log_std = mu.float(), log_std.float()
             eps = torch.randn((num_samples,) + mu.shape, device=agent.device)
             act, _ = Actor.squash(mu, log_std, eps)  # (M, B, A): the actor runs once per state
-            with torch.autocast(**agent.autocast):
-                q = agent.critic.forward_many_actions(xb, act).float().min(dim=0).values  # (M, B)
+            with agent.mixed_precision():
+                q = q_values_for_many_actions(agent.critic, xb, act).float().min(dim=0).values  # (M, B)
             out[a:a + chunk] = q.mean(0).clamp(-1.0 / (1.0 - gamma), 0.0).cpu().numpy()
         return out
 
@@ -962,6 +939,42 @@ def train(args: Args, env=None, eval_env=None):
     if stop.received is not None:
         stop.report(next_step, last_checkpoint, args, run_name)
     return {"run_dir": run_dir, "stopped_by": stop.received and int(stop.received)}
+
+
+# =============================================================================================
+# Speed machinery (skip on a first read): the twin networks as one fused ensemble
+# =============================================================================================
+# Measured on this project's 2-core CPU at the paper's sizes (512x3, batch 512; FetchPush): one
+# SAC update with both Q heads as one batched matmul per layer is 2.5 % faster in fp32 and 25 %
+# faster under --bf16 than with two separate nn.Sequential heads, so the fused form stays.
+class EnsembleLinear(nn.Module):
+    """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
+
+    def __init__(self, ensemble_size, in_dim, out_dim):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(ensemble_size, in_dim, out_dim))
+        self.bias = nn.Parameter(torch.zeros(ensemble_size, 1, out_dim))
+
+    def forward(self, x):
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+def q_values_for_many_actions(critic, x, actions):
+    """Q for M actions per state, actions (M, B, A) -> (num_q, M, B).  The trunk and the state
+    part of the first layer run once per state, not once per action (the curriculum's value
+    pass evaluates 10 actions for each of ~50k pool states)."""
+    first = critic.heads[0]
+    t = critic.trunk(x)  # (B, trunk)
+    n_t = t.shape[-1]
+    h_state = torch.baddbmm(first.bias, t.unsqueeze(0).expand(critic.num_q, *t.shape), first.weight[:, :n_t])
+    m, b, a = actions.shape
+    h_action = torch.bmm(actions.reshape(1, m * b, a).expand(critic.num_q, m * b, a), first.weight[:, n_t:])
+    h = F.relu(h_action.view(critic.num_q, m, b, -1) + h_state.unsqueeze(1)).view(critic.num_q, m * b, -1)
+    for i, layer in enumerate(critic.heads[1:]):
+        h = layer(h)
+        if i < len(critic.heads) - 2:
+            h = F.relu(h)
+    return h.view(critic.num_q, m, b)
 
 
 # =============================================================================================

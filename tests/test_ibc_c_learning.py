@@ -175,7 +175,7 @@ def test_value_proxy_range_and_monotonicity():
 def test_classifier_many_actions_matches_per_action_calls():
     clf = ibc_c_learning.Classifier(7, 3, 16, 2)
     x, acts = torch.randn(5, 7), torch.rand(4, 5, 3) * 2 - 1
-    torch.testing.assert_close(clf.forward_many_actions(x, acts), torch.stack([clf(x, acts[m]) for m in range(4)], 1))
+    torch.testing.assert_close(ibc_c_learning.logits_for_many_actions(clf, x, acts), torch.stack([clf(x, acts[m]) for m in range(4)], 1))
 
 
 @pytest.mark.slow

@@ -380,4 +380,4 @@ def test_fused_critic_matches_two_separate_heads():
 def test_critic_many_actions_matches_per_action_calls():
     critic = ibc_sac_continuous.Critic(6, 2, 8, 16, 3)
     x, acts = torch.randn(5, 6), torch.rand(4, 5, 2) * 2 - 1
-    torch.testing.assert_close(critic.forward_many_actions(x, acts), torch.stack([critic(x, acts[m]) for m in range(4)], 1))
+    torch.testing.assert_close(ibc_sac_continuous.q_values_for_many_actions(critic, x, acts), torch.stack([critic(x, acts[m]) for m in range(4)], 1))
