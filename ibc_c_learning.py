@@ -3,7 +3,8 @@
 # Salakhutdinov & Levine, ICLR 2021) in place of SAC.  The agents learn from future-state
 # classification and never see the environment reward; success thresholds are used only by the
 # switching rule and for reporting.  CleanRL-style single file, repeated from
-# ibc_sac_continuous.py on purpose: Args -> networks -> replay -> curriculum -> loop -> evaluation.
+# ibc_sac_continuous.py on purpose: Args -> networks and the agent -> replay -> curriculum ->
+# evaluation -> train(), the loop of Algorithm 1; then speed machinery and bookkeeping.
 #
 #   python ibc_c_learning.py --env-id FetchReach                 # the paper's variant (no curriculum)
 #   python ibc_c_learning.py --env-id FetchReach --curriculum    # with the bidirectional curriculum
@@ -414,7 +415,7 @@ def goal_space_view(task, goal_space: str, reference):
 
 
 # =============================================================================================
-# Bidirectional curriculum (Section 4.2): trajectory pool, Eq. (hgg_cost), Eq. (hgg)
+# Bidirectional curriculum (Section 4.2): trajectory pool, Eq. (hgg_cost), Eq. (hgg); T* and the goal of each attempt
 # =============================================================================================
 class TrajectoryPool:
     """FIFO pool of past forward attempts (states s_0 ... s_T), final state included: the paper's
@@ -1181,7 +1182,7 @@ def restore_checkpoint(path, agents, buffers, pool, goals, env, eval_env, rng):
 
 
 # =============================================================================================
-# Checkpoints (bookkeeping: skip on a first read)
+# Checkpoint files, csv logs and run names (bookkeeping: skip on a first read)
 # =============================================================================================
 # Flags that may differ when a run is resumed: they change where and what is logged, not what is
 # learned.  --total-timesteps may grow (the run is extended).

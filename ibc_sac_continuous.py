@@ -1,7 +1,8 @@
 # IBC: Demonstration-free Autonomous RL via Implicit and Bidirectional Curriculum
 # (Kim, Cho & Kim, ICML 2023), with SAC + HER agents.  CleanRL-style single file: read it top to
-# bottom next to the paper -- Args -> networks -> HER buffer -> curriculum -> the non-episodic
-# loop with the switching rule (Algorithm 1) -> evaluation.
+# bottom next to the paper -- Args -> networks and the SAC agent -> HER buffer -> curriculum ->
+# evaluation -> train(), the non-episodic loop of Algorithm 1.  What follows train() is speed
+# machinery and bookkeeping (logs, signals, checkpoints, flag checks): skip it on a first read.
 #
 #   python ibc_sac_continuous.py --env-id FetchPush                    # IBC
 #   python ibc_sac_continuous.py --env-id FetchPush --no-curriculum    # IBC w/o bidirectional curriculum
@@ -404,7 +405,7 @@ def agent_input(obs: dict) -> np.ndarray:
 
 
 # =============================================================================================
-# Bidirectional curriculum (Section 4.2): trajectory pool, Eq. (hgg_cost), Eq. (hgg)
+# Bidirectional curriculum (Section 4.2): trajectory pool, Eq. (hgg_cost), Eq. (hgg); T* and the goal of each attempt
 # =============================================================================================
 class TrajectoryPool:
     """FIFO pool of past forward attempts (states s_0 ... s_T), final state included: the paper's
@@ -1148,7 +1149,7 @@ def restore_checkpoint(path, agents, buffers, pool, goals, env, eval_env, rng):
 
 
 # =============================================================================================
-# Checkpoints (bookkeeping: skip on a first read)
+# Checkpoint files, csv logs and run names (bookkeeping: skip on a first read)
 # =============================================================================================
 # Flags that may differ when a run is resumed: they change where and what is logged, not what is
 # learned.  --total-timesteps may grow (the run is extended).

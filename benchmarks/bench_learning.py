@@ -1,6 +1,6 @@
 """Learning curves on CPU: run a training script for several seeds and print (step, eval success).
 
-    python benchmarks/bench_learning.py --script ibc_sac_continuous.py --env-id FetchReach \
+    python -m benchmarks.bench_learning --script ibc_sac_continuous.py --env-id FetchReach \
         --total-timesteps 20000 --eval-frequency 2000 --seeds 1 2 [--parallel] [-- extra flags...]
 
 Each seed runs as its own process with the script's default (paper) settings plus the given

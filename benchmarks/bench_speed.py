@@ -20,6 +20,8 @@ their default schedules; use ``--curriculum-update-frequency`` to stress the cur
 """
 
 import argparse
+import contextlib
+import io
 import math
 import os
 import tempfile
@@ -118,7 +120,9 @@ def run(name, extra, a, module=ibc_sac_continuous):
                        log_frequency=100, seed=a.seed, checkpoint_frequency=0, **extra)
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    events = EventAccumulator(module.train(args)["run_dir"], size_guidance={"scalars": 0})
+    with contextlib.redirect_stdout(io.StringIO()):  # the run's own progress lines would bury the figures
+        run_dir = module.train(args)["run_dir"]
+    events = EventAccumulator(run_dir, size_guidance={"scalars": 0})
     events.Reload()
     points = [e for e in events.Scalars("charts/SPS") if e.step >= a.learning_starts]
     return (points[-1].step - points[0].step) / (points[-1].wall_time - points[0].wall_time)
