@@ -515,7 +515,7 @@ def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_mi
     states valued."""
     n, t_max = mask.shape
     if exhaustive:
-        values = np.full(mask.shape, v_min)
+        values = np.full(mask.shape, float(v_min))
         values[mask] = value_fn(states[:, 0], states, mask)
         check_finite({"values": values}, "curriculum")
         return values, int(mask.sum())
@@ -842,6 +842,7 @@ def train(args: Args, env=None, eval_env=None):
         loop = {"mode": mode, "obs": obs, "n_forward": n_forward, "attempt": {k: np.asarray(v) for k, v in attempt.items()},
                 "deployed_policy_metric": deployed_policy_metric, "last_eval_step": last_eval_step,
                 "eval_success": eval_success, "log": log.state()}
+        log.flush()  # the csv rows up to this step are on disk before the checkpoint that counts them
         return write_checkpoint(run_dir, next_step, make_checkpoint(args, next_step, agents, buffers, pool, goals, env,
                                                                     eval_env, rng, losses, loop))
 
@@ -1000,7 +1001,7 @@ class RunLog:
         if not resume_step:
             self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
             with open(os.path.join(run_dir, "run_config.json"), "w") as f:  # what a resume is checked against
-                json.dump(asdict(args), f, indent=1)
+                json.dump(asdict(args) | {"checkpoint_format": CHECKPOINT_FORMAT}, f, indent=1)
         self.video_dir = f"videos/{run_name}" if args.capture_video else None
         if self.video_dir:
             os.makedirs(self.video_dir, exist_ok=True)
@@ -1068,6 +1069,11 @@ class RunLog:
         eta = format_duration((self.total_timesteps - step) / max(recent_sps, 1e-9))
         print(f"step {step:>9d}/{self.total_timesteps} | SPS {sps:5d} | ETA {eta} | eval success {eval_success:.2f} | "
               f"forward attempt success {fwd_success:.2f} | auxiliary ratio {self.auxiliary_ratio():.2f}", flush=True)
+
+    def flush(self):
+        for f in (self.eval_csv, self.attempts_csv):
+            f.flush()
+            os.fsync(f.fileno())
 
     def close(self):
         self.writer.close()
@@ -1155,6 +1161,9 @@ def restore_checkpoint(path, agents, buffers, pool, goals, env, eval_env, rng):
 # learned.  --total-timesteps may grow (the run is extended).
 RESUMABLE_CHANGES = {"total_timesteps", "run_name", "track", "wandb_project_name", "wandb_entity", "capture_video",
                      "save_model", "checkpoint_frequency", "log_frequency"}
+# What a checkpoint holds changes with this script; run_config.json records the layout a run's
+# checkpoints have, so a run checkpointed by another layout is refused up front, not half-loaded.
+CHECKPOINT_FORMAT = 2
 
 
 def checkpoint_step(path: str) -> int:
@@ -1227,7 +1236,8 @@ def open_csv(path: str, header: str, keep_before: int):
     rows = []
     if keep_before and os.path.exists(path):
         with open(path) as f:
-            rows = [line for line in f.read().splitlines()[1:] if line and int(line.split(",")[0]) < keep_before]
+            lines = f.read().split("\n")[1:-1]  # complete lines only: a kill may have cut the last one
+        rows = [line for line in lines if line.count(",") == header.count(",") and int(line.split(",")[0]) < keep_before]
     with open(path + ".tmp", "w") as f:  # a kill while rewriting never loses the rows
         f.write("\n".join([header] + rows) + "\n")
     os.replace(path + ".tmp", path)
@@ -1244,6 +1254,10 @@ def check_resume(args: Args) -> list:
                 "(a finished or foreign run is never mixed into)"]
     with open(config) as f:
         saved = json.load(f)
+    layout = saved.pop("checkpoint_format", 1)
+    if layout != CHECKPOINT_FORMAT:
+        return [f"runs/{args.run_name} was checkpointed by another version of this script (checkpoint format {layout}, "
+                f"this one reads {CHECKPOINT_FORMAT}): choose another --run-name"]
     new = json.loads(json.dumps(asdict(args)))
     errors = [f"--{k.replace('_', '-')} {new.get(k)} contradicts {saved.get(k)} of the checkpointed run runs/{args.run_name}: "
               "resume with the same flags, or choose another --run-name"

@@ -2,6 +2,7 @@
 losses, evaluations, replay buffers, networks, optimizers, env state and every RNG."""
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -151,3 +152,26 @@ def test_a_scheduler_signal_checkpoints_and_the_same_command_resumes(tmp_path, s
     sc, _, _ = read_events(tmp_path)
     steps = [s for s, _ in sc["charts/forward_attempt_success"]]
     assert steps == sorted(set(steps)), "no duplicate points after the resume"
+
+
+def test_a_resumed_csv_keeps_only_complete_rows_before_the_checkpoint(tmp_path):
+    """A kill can cut the last line of a csv log half-way ('48' of '4812,...'): it is dropped,
+    as are the rows the killed run wrote after its checkpoint."""
+    path = str(tmp_path / "attempts.csv")
+    header = "step,mode,succeeded,length"
+    with open(path, "w") as f:
+        f.write(header + "\n10,forward,1,10\n30,auxiliary,0,20\n35,forward,1,5\n4")
+    with ibc_sac_continuous.open_csv(path, header, 31) as f:
+        f.write("36,forward,0,6\n")
+    assert open(path).read() == header + "\n10,forward,1,10\n30,auxiliary,0,20\n36,forward,0,6\n"
+
+
+def test_a_run_checkpointed_by_another_checkpoint_format_is_refused(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    train(ibc_sac_continuous, "old", 300, env_id="PointUMaze", checkpoint_frequency=100)
+    config = json.load(open("runs/old/run_config.json"))
+    del config["checkpoint_format"]  # what a run started before the format was recorded holds
+    json.dump(config, open("runs/old/run_config.json", "w"))
+    args = ibc_sac_continuous.Args(run_name="old", env_id="PointUMaze", total_timesteps=400, **TINY_KW)
+    (err,) = ibc_sac_continuous.check_resume(args)
+    assert "checkpoint format 1" in err and "choose another --run-name" in err

@@ -27,6 +27,6 @@ def definitions(script):
 
 def test_shared_definitions_are_identical_in_both_scripts():
     sac, c = definitions("ibc_sac_continuous.py"), definitions("ibc_c_learning.py")
-    for name in TWINS + ["RESUMABLE_CHANGES"]:
+    for name in TWINS + ["RESUMABLE_CHANGES", "CHECKPOINT_FORMAT"]:
         assert name in sac and name in c, name
         assert sac[name] == c[name], f"{name} differs between ibc_sac_continuous.py and ibc_c_learning.py"
