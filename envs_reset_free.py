@@ -504,10 +504,11 @@ class ErgodicFetchEnv(MujocoFetchEnv):
 
     The block starts at (1.43, 0.76) + U(+-0.025)^2 (slide qpos; world = qpos + 0.025) on the
     table; goals are the standard Fetch goals, +-0.15 m around the mujoco-py initial gripper
-    position on every MuJoCo version.  The block's box is the released slide range, centred on
-    that same point in joint coordinates, which sit 2.5 cm off the world frame in x and y: in
-    world coordinates the block's box is the goal square shifted by +2.5 cm in x and y (goals
-    x in [1.198, 1.498], block x in [1.223, 1.523] for Push), as in the released env."""
+    position on every MuJoCo version.  The block's box is its slide range, centred on that same
+    point in joint coordinates, which sit 2.5 cm off the world frame in x and y: in world
+    coordinates the block's box is the goal square shifted by +2.5 cm in x and y (goals x in
+    [1.198, 1.498], block x in [1.223, 1.523] for Push).  We keep the shift because the paper's
+    Fetch curves were made with it; the README's "Where we depart" discusses it."""
 
     def __init__(self, kind: str, render_mode=None):
         self.kind = kind
@@ -631,8 +632,8 @@ def _fetch_pnp_core(render_mode):
 
 
 def _fetch_reach_core(render_mode):
-    # The authors' FetchReachErgodicEnv is "identical to FetchReachEnv"; their loader forgot the
-    # branch for it -- we build the intended env.
+    # Reach needs no ergodic model: the gripper is the only thing that moves, and nothing it does
+    # can leave the state space, so the reset-free env is the standard FetchReach.
     return _FetchCore(MujocoFetchReachEnv(render_mode=render_mode, width=RENDER_SIZE, height=RENDER_SIZE))
 
 
@@ -728,9 +729,9 @@ def _maze_first_crossing(old, new):
 class PointUMazeCore:
     """The point agent of mujoco-maze, re-written on the ``mujoco`` bindings.
 
-    Action (2): a[0] forward step, a[1] heading increment (rad).  The agent's scalar clamp is
-    [-1, 1] for both, as in the authors' code (the rotation actuator's +-0.25 range only sizes
-    the action box there and is never enforced).  Observation (6): x, y, heading and the 3
+    Action (2): a[0] forward step, a[1] heading increment (rad), each clamped to [-1, 1]: the
+    range the paper's maze results were trained with (the maze model's +-0.25 rotation range
+    only sizes its action box and is not enforced).  Observation (6): x, y, heading and the 3
     velocities.
 
     The original maze env also appends 0.001 * (steps since the last env reset).  We drop it: in
