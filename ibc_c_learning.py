@@ -983,7 +983,7 @@ def train(args: Args, env=None, eval_env=None):
 # =============================================================================================
 # The same fused form as ibc_sac_continuous.py's twin Q, for the reason measured there: on a
 # 2-core CPU at the paper's sizes, an update with both heads as one batched matmul per layer is
-# 2.5 % faster in fp32 and 25 % faster under --bf16 than with two separate nn.Sequential heads.
+# 3-8 % faster in fp32 and 23-25 % faster under --bf16 than with two separate nn.Sequential heads.
 class EnsembleLinear(nn.Module):
     """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
 

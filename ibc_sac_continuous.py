@@ -946,9 +946,10 @@ def train(args: Args, env=None, eval_env=None):
 # =============================================================================================
 # Speed machinery (skip on a first read): the twin networks as one fused ensemble
 # =============================================================================================
-# Measured on this project's 2-core CPU at the paper's sizes (512x3, batch 512; FetchPush): one
-# SAC update with both Q heads as one batched matmul per layer is 2.5 % faster in fp32 and 25 %
-# faster under --bf16 than with two separate nn.Sequential heads, so the fused form stays.
+# Measured on a 2-core CPU at the paper's sizes (512x3, batch 512; FetchPush;
+# benchmarks/bench_fused_critic.py): one SAC update with both Q heads as one batched matmul per
+# layer is 3-8 % faster in fp32 and 23-25 % faster under --bf16 than with two separate
+# nn.Sequential heads, so the fused form stays.
 class EnsembleLinear(nn.Module):
     """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
 
