@@ -175,3 +175,33 @@ def test_a_run_checkpointed_by_another_checkpoint_format_is_refused(tmp_path, mo
     args = ibc_sac_continuous.Args(run_name="old", env_id="PointUMaze", total_timesteps=400, **TINY_KW)
     (err,) = ibc_sac_continuous.check_resume(args)
     assert "checkpoint format 1" in err and "choose another --run-name" in err
+
+
+@pytest.mark.slow
+def test_a_killed_run_resumes_with_every_attempt_row_up_to_its_checkpoint(tmp_path):
+    """SIGKILL gives no chance to close the logs: the checkpoint itself must have put the csv
+    rows it counts on disk, and the resumed run continues them without a gap or a duplicate."""
+    flags = TINY + ["--env-id", "PointUMaze", "--total-timesteps", "100000", "--run-name", "job",
+                    "--log-frequency", "100", "--checkpoint-frequency", "100"]
+    env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=ROOT, PYTHONUNBUFFERED="1")
+    cmd = [sys.executable, os.path.join(ROOT, "ibc_sac_continuous.py")] + flags
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    deadline = time.time() + 120
+    for line in proc.stdout:
+        if line.startswith("step") and int(line.split()[1].split("/")[0]) >= 350 or time.time() > deadline:
+            break
+    proc.kill()
+    proc.wait(timeout=60)
+    run_dir = tmp_path / "runs" / "job"
+    step = ibc_sac_continuous.checkpoint_step(ibc_sac_continuous.latest_checkpoint(str(run_dir)))
+    assert step >= 300
+    ckpt = ibc_sac_continuous.load_checkpoint(ibc_sac_continuous.latest_checkpoint(str(run_dir)))
+    counted = len(ckpt["plain"]["loop"]["log"]["recent_modes"])  # attempts the checkpoint knows of
+    with open(run_dir / "attempts.csv") as f:
+        on_disk = [line for line in f.read().split("\n")[1:] if line.count(",") == 3 and int(line.split(",")[0]) <= step]
+    assert len(on_disk) == counted, "rows the checkpoint counts are missing from attempts.csv"
+    res = subprocess.run(cmd + ["--total-timesteps", str(step + 200)],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    steps = [int(line.split(",")[0]) for line in open(run_dir / "attempts.csv").read().splitlines()[1:]]
+    assert steps == sorted(steps) and len(read_attempts(str(run_dir))) == len(steps) > counted
