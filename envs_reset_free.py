@@ -1153,3 +1153,4 @@ TASKS["SawyerDoorVel"] = Task(env_id="SawyerDoorVel", core=lambda render_mode=No
 # Derived from the table: adding an env is one Task entry plus its core.
 ENV_IDS = tuple(env_id for env_id, task in TASKS.items() if task.in_paper)  # the paper's six tasks
 ALL_ENV_IDS = tuple(TASKS)
+ENV_ID_HELP = "the task: " + "; ".join(f"{task.env_id} ({task.description})" for task in TASKS.values())

@@ -61,8 +61,7 @@ class Args:
     """write a resumable checkpoint to runs/<run-name>/ every this many env steps, at the end and on SIGTERM/SIGINT/SIGUSR1 (0: never); rerunning with the same --run-name resumes"""
 
     # ---- environment and budget -------------------------------------------------------------
-    env_id: Annotated[str, tyro.conf.arg(help="the task: " + "; ".join(
-        f"{task.env_id} ({task.description})" for task in envs_reset_free.TASKS.values()))] = "FetchPush"
+    env_id: Annotated[str, tyro.conf.arg(help=envs_reset_free.ENV_ID_HELP)] = "FetchPush"
     total_timesteps: Optional[int] = None
     """total environment steps (default: the task table's budget, 1e6 or 2e6)"""
     eval_frequency: int = 10000
@@ -193,7 +192,6 @@ class Critic(nn.Module):
             if i < len(self.heads) - 1:
                 h = F.relu(h)
         return h.squeeze(-1)
-
 
 
 class Actor(nn.Module):
