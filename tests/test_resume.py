@@ -15,7 +15,7 @@ import torch
 
 import ibc_c_learning
 import ibc_sac_continuous
-from helpers import ROOT, TINY, read_attempts, read_events
+from helpers import ROOT, TINY, read_attempts, read_events, read_scalars
 
 TINY_KW = dict(critic_hidden_dim=32, actor_hidden_dim=32, batch_size=32, curriculum_pool_size=20,
                num_curriculum_goals=5, curriculum_update_frequency=2, eval_frequency=200, num_eval_episodes=2,
@@ -62,11 +62,22 @@ def eval_rows(run_dir):
 
 
 def scalars(run_dir):
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    return {tag: values for tag, values in read_scalars(run_dir).items() if tag not in TIMING_TAGS}
 
-    ea = EventAccumulator(run_dir, size_guidance={"scalars": 0})
-    ea.Reload()
-    return {t: [(e.step, e.value) for e in ea.Scalars(t)] for t in ea.Tags()["scalars"] if t not in TIMING_TAGS}
+
+def start_long_run(tmp_path, extra_flags, until_step):
+    """ibc_sac_continuous.py on PointUMaze with a budget it never reaches, run as a subprocess and
+    read until its progress line passes ``until_step``: (process, command, environment)."""
+    flags = TINY + ["--env-id", "PointUMaze", "--total-timesteps", "100000", "--run-name", "job",
+                    "--log-frequency", "100"] + extra_flags
+    env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=ROOT, PYTHONUNBUFFERED="1")
+    cmd = [sys.executable, os.path.join(ROOT, "ibc_sac_continuous.py")] + flags
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    for line in proc.stdout:
+        if line.startswith("step") and int(line.split()[1].split("/")[0]) >= until_step or time.time() > deadline:
+            break
+    return proc, cmd, env
 
 
 def stop_inside(run_dir, mode):
@@ -129,22 +140,14 @@ def test_checkpoints_load_with_weights_only_and_a_torn_write_leaves_the_last_one
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGUSR1])  # SIGTERM: test_reliability's signal test
 def test_a_scheduler_signal_checkpoints_and_the_same_command_resumes(tmp_path, sig):
-    flags = TINY + ["--env-id", "PointUMaze", "--total-timesteps", "100000", "--run-name", "job",
-                    "--log-frequency", "100"]
-    env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=ROOT, PYTHONUNBUFFERED="1")
-    cmd = [sys.executable, os.path.join(ROOT, "ibc_sac_continuous.py")] + flags
-    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    for line in proc.stdout:
-        if line.startswith("step") and int(line.split()[1].split("/")[0]) >= 300 or time.time() > deadline:
-            break
+    proc, cmd, env = start_long_run(tmp_path, [], 300)
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + sig, err[-2000:]
     assert "run the same command to resume" in out
     (ckpt,) = [f for f in os.listdir(tmp_path / "runs" / "job") if f.startswith("checkpoint")]
     step = int(ckpt[len("checkpoint_"):-3])
-    res = subprocess.run(cmd[:-0 or None] + ["--total-timesteps", str(step + 200)], cwd=tmp_path, env=env,
+    res = subprocess.run(cmd + ["--total-timesteps", str(step + 200)], cwd=tmp_path, env=env,
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]
     resume_lines = [line for line in res.stdout.splitlines() if line.startswith("resuming")]
@@ -181,17 +184,9 @@ def test_a_run_checkpointed_by_another_checkpoint_format_is_refused(tmp_path, mo
 def test_a_killed_run_resumes_with_every_attempt_row_up_to_its_checkpoint(tmp_path):
     """SIGKILL gives no chance to close the logs: the checkpoint itself must have put the csv
     rows it counts on disk, and the resumed run continues them without a gap or a duplicate."""
-    flags = TINY + ["--env-id", "PointUMaze", "--total-timesteps", "100000", "--run-name", "job",
-                    "--log-frequency", "100", "--checkpoint-frequency", "100"]
-    env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=ROOT, PYTHONUNBUFFERED="1")
-    cmd = [sys.executable, os.path.join(ROOT, "ibc_sac_continuous.py")] + flags
-    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    deadline = time.time() + 120
-    for line in proc.stdout:
-        if line.startswith("step") and int(line.split()[1].split("/")[0]) >= 350 or time.time() > deadline:
-            break
+    proc, cmd, env = start_long_run(tmp_path, ["--checkpoint-frequency", "100"], 350)
     proc.kill()
-    proc.wait(timeout=60)
+    proc.communicate(timeout=60)
     run_dir = tmp_path / "runs" / "job"
     step = ibc_sac_continuous.checkpoint_step(ibc_sac_continuous.latest_checkpoint(str(run_dir)))
     assert step >= 300
