@@ -19,6 +19,7 @@ import torch.nn as nn
 
 import envs_reset_free
 import ibc_sac_continuous
+from benchmarks.bench_speed import random_batch, updates_per_second
 
 
 class SeparateHeadsCritic(nn.Module):
@@ -83,20 +84,14 @@ def main():
     a = p.parse_args()
     task = envs_reset_free.get_task(a.env_id)
     rng = np.random.default_rng(0)
-    in_dim = task.observation_dim + 2 * task.goal_dim
-    batch = {"x": rng.normal(size=(512, in_dim)), "x_next": rng.normal(size=(512, in_dim)),
-             "action": rng.uniform(-1, 1, (512, task.action_dim)), "reward": -np.ones(512, np.float32)}
+    batch = random_batch(task, ibc_sac_continuous.Args().batch_size, rng)
     results = {}
     for repeat in range(a.repeats):  # interleaved, so slow drifts of the machine hit every config alike
         for separate in (False, True):
             for bf16 in (False, True):
                 torch.manual_seed(repeat)
                 agent, _ = make_agent(task, separate, bf16)
-                agent.update(batch, 0)  # warm-up
-                t0 = time.perf_counter()
-                for step in range(1, a.updates + 1):
-                    agent.update(batch, step)
-                speed = a.updates / (time.perf_counter() - t0)
+                speed = updates_per_second(agent, batch, a.updates)
                 results.setdefault((separate, bf16), []).append((speed, value_pass_seconds(agent, task, separate, rng)))
     print(f"{a.env_id}, 512x3, batch 512, {a.updates} updates, median of {a.repeats} interleaved repeats, "
           f"torch threads {torch.get_num_threads()}")

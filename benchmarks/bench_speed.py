@@ -93,21 +93,29 @@ class TextbookSACAgent:
         return {"qf_loss": q_loss.detach()}
 
 
-def update_speed(agent_cls, a, steps):
-    """SAC updates per second of ``agent_cls`` at the paper's sizes on random batches."""
-    task, args = envs_reset_free.get_task(a.env_id), ibc_sac_continuous.Args(env_id=a.env_id)
+def random_batch(task, batch_size, rng):
+    """A SAC batch of the task's shapes with random contents (speed does not depend on them)."""
     in_dim = task.observation_dim + 2 * task.goal_dim
-    torch.manual_seed(a.seed)
-    agent = agent_cls(in_dim, task.action_dim, args, torch.device("cpu"))
-    rng = np.random.default_rng(a.seed)
-    batch = {"x": rng.normal(size=(args.batch_size, in_dim)), "x_next": rng.normal(size=(args.batch_size, in_dim)),
-             "action": rng.uniform(-1, 1, (args.batch_size, task.action_dim)),
-             "reward": -rng.integers(0, 2, args.batch_size).astype(np.float32)}
-    agent.update(batch, 0)  # warm-up
+    return {"x": rng.normal(size=(batch_size, in_dim)), "x_next": rng.normal(size=(batch_size, in_dim)),
+            "action": rng.uniform(-1, 1, (batch_size, task.action_dim)),
+            "reward": -rng.integers(0, 2, batch_size).astype(np.float32)}
+
+
+def updates_per_second(agent, batch, steps):
+    """``steps`` SAC updates of ``agent`` on ``batch`` after one warm-up update, per second."""
+    agent.update(batch, 0)
     t0 = time.perf_counter()
     for step in range(1, steps + 1):
         agent.update(batch, step)
     return steps / (time.perf_counter() - t0)
+
+
+def update_speed(agent_cls, a, steps):
+    """SAC updates per second of ``agent_cls`` at the paper's sizes on random batches."""
+    task, args = envs_reset_free.get_task(a.env_id), ibc_sac_continuous.Args(env_id=a.env_id)
+    torch.manual_seed(a.seed)
+    agent = agent_cls(task.observation_dim + 2 * task.goal_dim, task.action_dim, args, torch.device("cpu"))
+    return updates_per_second(agent, random_batch(task, args.batch_size, np.random.default_rng(a.seed)), steps)
 
 
 def run(name, extra, a, module=ibc_sac_continuous):
