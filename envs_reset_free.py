@@ -1117,7 +1117,9 @@ TASKS = {
     "TabletopManipulation": Task(
         env_id="TabletopManipulation", core=TabletopCore, observation_dim=6, action_dim=3, phi_f=(0, 1, 2, 3), phi_a=(0, 1),
         threshold_f=0.2, threshold_a=0.2, attempt_length=100, hard_reset_horizon=200_000,
-        eval_horizon=200, total_timesteps=2_000_000, cpu_total_timesteps=200_000,
+        # cpu budget: 1e6 steps is where the published EARL baselines are clearly apart; a 2x256 run
+        # does ~80-120 steps/s on one core, so it takes 2.5-3.5 hours
+        eval_horizon=200, total_timesteps=2_000_000, cpu_total_timesteps=1_000_000,
         # T* = [the initial state, the 4 eval goals]: returning the mug to its start is a target too
         target_goals=tuple(map(tuple, np.concatenate(
             [[_TABLETOP_INIT], np.concatenate([np.zeros((4, 2)), _TABLETOP_MUG_GOALS], axis=1)]))),
@@ -1135,7 +1137,8 @@ TASKS = {
 _door_common = dict(
     action_dim=4, phi_f=(4, 5, 6), phi_a=(0, 1, 2), threshold_f=0.02, threshold_a=0.05,
     attempt_length=200, hard_reset_horizon=200_000, eval_horizon=300, total_timesteps=2_000_000,
-    cpu_total_timesteps=200_000, target_goals=(tuple(_DOOR_INIT_HANDLE), tuple(_DOOR_GOAL_HANDLE)),
+    # cpu budget: 1e6 steps, where the published EARL baselines are clearly apart (see Tabletop's)
+    cpu_total_timesteps=1_000_000, target_goals=(tuple(_DOOR_INIT_HANDLE), tuple(_DOOR_GOAL_HANDLE)),
     train_on_target_goals=True,
     redraw_targets_each_update=True, init_target_noise=0.05,
     goal_noise_f=(0.005, 0.005, 0.0), goal_noise_a=(0.0, 0.0, 0.0),

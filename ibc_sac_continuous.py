@@ -32,6 +32,7 @@ import torch.nn.functional as F
 import tyro
 
 import envs_reset_free
+import run_bookkeeping
 from matching import matching_cost, min_cost_matching
 
 
@@ -1000,7 +1001,8 @@ class RunLog:
         if not resume_step:
             self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
             with open(os.path.join(run_dir, "run_config.json"), "w") as f:  # what a resume is checked against
-                json.dump(asdict(args) | {"checkpoint_format": CHECKPOINT_FORMAT}, f, indent=1)
+                json.dump(asdict(args) | {"checkpoint_format": CHECKPOINT_FORMAT} | run_bookkeeping.code_version(), f,
+                          indent=1)
         self.video_dir = f"videos/{run_name}" if args.capture_video else None
         if self.video_dir:
             os.makedirs(self.video_dir, exist_ok=True)
@@ -1254,6 +1256,8 @@ def check_resume(args: Args) -> list:
     with open(config) as f:
         saved = json.load(f)
     layout = saved.pop("checkpoint_format", 1)
+    for key in ("git_commit", "git_dirty"):  # the code that ran; benchmarks/reproduce.py checks it
+        saved.pop(key, None)
     if layout != CHECKPOINT_FORMAT:
         return [f"runs/{args.run_name} was checkpointed by another version of this script (checkpoint format {layout}, "
                 f"this one reads {CHECKPOINT_FORMAT}): choose another --run-name"]

@@ -30,6 +30,7 @@ import csv
 import dataclasses
 import glob
 import hashlib
+import json
 import os
 import shlex
 import shutil
@@ -45,6 +46,7 @@ import numpy as np
 import tyro
 
 import envs_reset_free
+import run_bookkeeping
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -69,6 +71,8 @@ PRESETS = {
     "ablation": (["ibc", "ibc-no-bidirectional", "naive", "fbrl", "oracle"], list(envs_reset_free.ENV_IDS)),
     "reward-free": (["c-learning", "c-learning-curriculum"], list(envs_reset_free.ENV_IDS)),
     "auxiliary-ratio": (["ibc"], list(envs_reset_free.ENV_IDS)),
+    # not a figure of the paper: the two tasks where other groups published numbers (EARL's)
+    "earl": (["ibc", "naive"], ["SawyerDoor", "TabletopManipulation"]),
 }
 # exit codes of a run stopped by a signal (it checkpointed and resumes): SIGINT, SIGUSR1, SIGUSR2, SIGTERM
 INTERRUPTED = {130, 138, 140, 143}
@@ -78,8 +82,8 @@ CPU_FLAGS = ["--critic-hidden-dim", "256", "--critic-hidden-depth", "2", "--acto
 
 @dataclass
 class Args:
-    figure: Literal["main", "ablation", "reward-free", "auxiliary-ratio"] = "ablation"
-    """which figure of the paper: its preset gives the variants and env ids"""
+    figure: Literal["main", "ablation", "reward-free", "auxiliary-ratio", "earl"] = "ablation"
+    """which figure of the paper (or 'earl': IBC and naive RL on the two EARL tasks): its preset gives the variants and env ids"""
     env_ids: Optional[list[str]] = None
     """override the preset's env ids"""
     variants: Optional[list[str]] = None
@@ -95,7 +99,12 @@ class Args:
     executor: Literal["local", "slurm"] = "local"
     """'local': a pool of --workers processes here; 'slurm': one submitit array job"""
     workers: int = 1
-    """local executor: runs at the same time (each gets cores / workers torch threads)"""
+    """local executor: runs at the same time"""
+    threads_per_run: Optional[int] = None
+    """local executor: torch threads of each run (default: cores / workers)"""
+    allow_other_commit: bool = False
+    """resume runs that were started by another git commit of this code (refused by default, so that
+    a campaign's runs are made by one version of the code from their first step to their last)"""
     runs_dir: str = "runs"
     """where the runs write (the scripts' runs/ directory; the harness runs them from its parent)"""
     figures_dir: str = "figures"
@@ -180,6 +189,22 @@ def run_one(run: Run, runs_dir: str, env_vars: dict | None = None) -> int:
         return subprocess.run(list(run.command), cwd=workdir, env=env, stdout=log, stderr=subprocess.STDOUT).returncode
 
 
+def other_commit_runs(runs: list[Run], runs_dir: str) -> list[str]:
+    """Runs that would resume from a checkpoint written by another git commit of this code (or by
+    an unknown one), one line each."""
+    current = run_bookkeeping.code_version(__file__)["git_commit"]
+    lines = []
+    for run in runs:
+        config = os.path.join(runs_dir, run.name, "run_config.json")
+        if is_finished(run, runs_dir) or not os.path.exists(config):
+            continue
+        with open(config) as f:
+            started_by = json.load(f).get("git_commit")
+        if started_by != current:
+            lines.append(f"{run.name} was started by commit {started_by or 'unknown'}, this code is {current or 'unknown'}")
+    return lines
+
+
 def log_tail(run: Run, runs_dir: str, n: int = 8) -> str:
     path = os.path.join(runs_dir, "_logs", f"{run.name}.log")
     if not os.path.exists(path):
@@ -193,7 +218,7 @@ def run_local(runs: list[Run], args: Args) -> list[Run]:
     todo = [r for r in runs if not is_finished(r, args.runs_dir)]
     print(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {len(todo)} to run with {args.workers} workers",
           flush=True)
-    threads = max(1, (os.cpu_count() or 1) // args.workers)
+    threads = args.threads_per_run or max(1, (os.cpu_count() or 1) // args.workers)
     gpus = [g for g in os.environ.get("CUDA_VISIBLE_DEVICES", "").split(",") if g]
     if not gpus:
         try:
@@ -202,7 +227,7 @@ def run_local(runs: list[Run], args: Args) -> list[Run]:
             gpus = [str(i) for i in range(torch.cuda.device_count())]
         except ImportError:
             gpus = []
-    state = {"done": 0, "running": 0, "failed": []}
+    state = {"done": 0, "running": 0, "failed": [], "interrupted": []}
     stopping = threading.Event()  # a signal reached the runs: start no new one
     start = time.time()
 
@@ -227,6 +252,7 @@ def run_local(runs: list[Run], args: Args) -> list[Run]:
             state["done"] += 1
         elif code in INTERRUPTED:
             stopping.set()
+            state["interrupted"].append(run)
             print(f"[reproduce] {run.name} stopped by a signal (exit {code}); it resumes when this command is run "
                   "again. No new run is started.", flush=True)
             return
@@ -237,6 +263,11 @@ def run_local(runs: list[Run], args: Args) -> list[Run]:
 
     with ThreadPoolExecutor(args.workers) as pool:
         list(pool.map(work, enumerate(todo)))
+    if stopping.is_set():
+        unfinished = [r.name for r in todo if not is_finished(r, args.runs_dir)]
+        print(f"[reproduce] interrupted: {len(unfinished)} of {len(todo)} runs did not finish; the same command "
+              "resumes them", flush=True)
+        sys.exit(3)
     return state["failed"]
 
 
@@ -360,6 +391,9 @@ def main(argv=None):
     if args.workers < 1:
         print(f"error: --workers must be positive, got {args.workers}", file=sys.stderr)
         sys.exit(2)
+    if args.threads_per_run is not None and args.threads_per_run < 1:
+        print(f"error: --threads-per-run must be positive, got {args.threads_per_run}", file=sys.stderr)
+        sys.exit(2)
     if args.dry_run:
         for r in runs:
             print(shlex.join(r.command))
@@ -367,6 +401,17 @@ def main(argv=None):
     if args.plot:
         plot(runs, args)
         return runs
+    other = other_commit_runs(runs, args.runs_dir)
+    if other and not args.allow_other_commit:
+        for line in other:
+            print(f"error: {line}", file=sys.stderr)
+        print("error: run the campaign from a worktree at the commit that started it (git worktree add DIR COMMIT), "
+              "or pass --allow-other-commit", file=sys.stderr)
+        sys.exit(2)
+    version = run_bookkeeping.code_version(__file__)
+    if version["git_dirty"]:
+        print(f"warning: the code has uncommitted changes (commit {version['git_commit']}): "
+              "the runs cannot be traced to a commit", file=sys.stderr, flush=True)
     failed = (run_local if args.executor == "local" else run_slurm)(runs, args)
     if failed:
         print(f"{len(failed)} of {len(runs)} runs failed: {', '.join(r.name for r in failed)}", flush=True)

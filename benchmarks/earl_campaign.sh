@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The EARL evidence campaign: IBC against naive reset-free RL on one of the two tasks with
+# published numbers (SawyerDoor, TabletopManipulation), at --scale cpu (2x256 networks, batch
+# 256, 1e6 steps), one torch thread per run, one run at a time, in order of importance:
+#   IBC seed 1, naive seed 1, IBC seed 2, then IBC seed 3 and naive seed 2 where time allows.
+# Run it from a worktree pinned at one commit, one chain per task, side by side:
+#   git worktree add ../ibc-earl HEAD && cd ../ibc-earl && python3 -m venv .venv \
+#     && .venv/bin/pip install -r requirements.txt
+#   nohup bash benchmarks/earl_campaign.sh SawyerDoor >>runs-door.log 2>&1 &
+#   nohup bash benchmarks/earl_campaign.sh TabletopManipulation >>runs-tabletop.log 2>&1 &
+# The same command resumes every run from its last checkpoint (every 50k steps) and skips the
+# finished ones; benchmarks/reproduce.py refuses runs started by another commit.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+env_id=${1:?usage: bash benchmarks/earl_campaign.sh SawyerDoor|TabletopManipulation}
+python=${PYTHON:-.venv/bin/python}
+sweep=("$python" -m benchmarks.reproduce --figure earl --scale cpu --env-ids "$env_id" --workers 1 --threads-per-run 1)
+"${sweep[@]}" --variants ibc naive --seeds 1
+"${sweep[@]}" --variants ibc --seeds 2
+"${sweep[@]}" --variants ibc --seeds 3
+"${sweep[@]}" --variants naive --seeds 2
