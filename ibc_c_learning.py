@@ -12,16 +12,11 @@
 # The paper did not add the curriculum to this variant and the authors released no code for it;
 # --curriculum is our addition.  C-learning follows its official code (Eysenbach et al., 2021).
 import collections
-import glob
-import json
 import math
 import os
 import random
-import signal
-import sys
-import threading
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from typing import Annotated, Literal, Optional
 
 import numpy as np
@@ -33,6 +28,7 @@ import tyro
 import envs_reset_free
 import run_bookkeeping
 from matching import matching_cost, min_cost_matching
+from run_bookkeeping import Diverged, check_finite
 
 
 @dataclass
@@ -309,12 +305,12 @@ class CLearningAgent:
         return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
                 "critic_target": self.critic_target.state_dict()}
 
-    def checkpoint_state(self) -> dict:
+    def state(self) -> dict:
         """Everything a resumed run needs: networks, optimizers, the update counter."""
         return self.state_dict() | {"actor_optimizer": self.actor_optimizer.state_dict(),
                                     "critic_optimizer": self.critic_optimizer.state_dict(), "num_updates": self.num_updates}
 
-    def load_checkpoint_state(self, state: dict) -> None:
+    def load_state(self, state: dict) -> None:
         for name in ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer"):
             getattr(self, name).load_state_dict(state[name])
         self.num_updates = int(state["num_updates"])
@@ -378,19 +374,6 @@ class CLearningReplayBuffer:
         }
 
 
-class Diverged(RuntimeError):
-    """A loss or a network output became non-finite: the run stops rather than act on it."""
-
-
-def check_finite(values: dict, what: str) -> None:
-    bad = [k for k, v in values.items() if not torch.isfinite(torch.as_tensor(v)).all()]
-    if bad:
-        raise Diverged(f"{what} {', '.join(bad)}")
-
-
-REPLAY_BUFFER = CLearningReplayBuffer
-
-
 def agent_input(obs: dict) -> np.ndarray:
     """Classifier and policy see concat(s_full, g)."""
     return np.concatenate([obs["observation"], obs["desired_goal"]])
@@ -447,6 +430,12 @@ class TrajectoryPool:
 
     def __len__(self):
         return len(self.trajectories)
+
+    def state(self) -> list:
+        return list(self.trajectories)
+
+    def load_state(self, state: list) -> None:
+        self.trajectories.extend(state)
 
 
 def goal_distances(task, states, target_goals):
@@ -800,10 +789,6 @@ def evaluate(agent: CLearningAgent, eval_env, num_episodes, record=False, view=l
 def train(args: Args, env=None, eval_env=None):
     task = envs_reset_free.get_task(args.env_id)
     total_timesteps = args.total_timesteps or task.total_timesteps
-    run_name = args.run_name or default_run_name(args)
-    run_dir = os.path.join("runs", run_name)
-    resume_path = latest_checkpoint(run_dir)
-    resume_step = checkpoint_step(resume_path) if resume_path else 0
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -813,7 +798,8 @@ def train(args: Args, env=None, eval_env=None):
 
     # ---- envs: the oracle trains episodically on the evaluation task ---------------------------
     if env is None:
-        env = (envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env)(args.env_id, seed=args.seed)
+        make = envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env
+        env = make(args.env_id, seed=args.seed)
     if args.capture_video:
         os.environ.setdefault("MUJOCO_GL", "egl")
     if eval_env is None:  # rendering never changes the simulation, so a video changes no logged number
@@ -823,7 +809,7 @@ def train(args: Args, env=None, eval_env=None):
     in_dim = task.observation_dim + goal_dim
     act_dim = task.action_dim
 
-    # ---- Algorithm 1, line 1 (input): the two agents, each with its own replay buffer (no rewards stored) --------------------
+    # ---- Algorithm 1, line 1 (input): the two agents, each with its own replay buffer (no rewards stored)
     modes = ("forward", "auxiliary") if (args.auxiliary and not args.oracle) else ("forward",)
     agents = {m: CLearningAgent(in_dim, act_dim, args, device) for m in modes}
     buffers = {m: CLearningReplayBuffer(args.buffer_size, task.observation_dim, goal_dim, act_dim,
@@ -832,9 +818,9 @@ def train(args: Args, env=None, eval_env=None):
     # ---- T* = (rho_0,tar, rho_tar), and where the goals of Algorithm 1, line 4 come from --------
     init_obs, target_goals, max_goal_distance = target_pairs(task, args.num_curriculum_goals, args.seed)
     if args.curriculum and not args.oracle:
-        goals = BidirectionalCurriculum(task, args, init_obs, target_goals, max_goal_distance, rng)
+        goal_source = BidirectionalCurriculum(task, args, init_obs, target_goals, max_goal_distance, rng)
     else:  # the oracle's goals come with each env.reset(); these serve only --no-curriculum
-        goals = TaskGoals(task, env, init_obs, rng)
+        goal_source = TaskGoals(task, env, init_obs, rng)
     pool = TrajectoryPool(args.curriculum_pool_size, task)
     view = goal_space_view(task, args.goal_space, init_obs[0])
     value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma,
@@ -848,51 +834,35 @@ def train(args: Args, env=None, eval_env=None):
     deployed_policy_metric = 0.0  # Eq. (arl) with J = success rate, J(pi*) = 1
     last_eval_step, eval_success = 0, float("nan")
     n_forward = 0  # finished forward attempts
-    losses = {}
-    log = RunLog(args, run_dir, resume_step, total_timesteps, ["success_rate", "return", "deployed_policy_metric", "auxiliary_ratio", "normalized_distance"])
-
     # Algorithm 1, line 2: s ~ rho_0 by env.reset(), once; O = {f}.  Line 4 for the first attempt:
     # its curriculum goal.
     obs, _ = env.reset(seed=args.seed)
     mode = "forward"
     if not args.oracle:
-        obs = env.set_goal(draw_goal(task, goals, mode, obs, args.goal_draws, env.sample_task_goal), mode)
+        obs = env.set_goal(draw_goal(task, goal_source, mode, obs, args.goal_draws, env.sample_task_goal), mode)
     attempt = collections.defaultdict(list)  # the transitions of the attempt in progress
 
-    # ---- bookkeeping (skip on a first read): resume, checkpoints, signals -------------------
-    if resume_path:  # continue exactly where the checkpoint left off
-        loop, losses = restore_checkpoint(resume_path, agents, buffers, pool, goals, env, eval_env, rng)
-        mode, obs, n_forward = loop["mode"], loop["obs"], loop["n_forward"]
-        attempt = collections.defaultdict(list, {k: list(v) for k, v in loop["attempt"].items()})
-        deployed_policy_metric, last_eval_step, eval_success = (loop["deployed_policy_metric"], loop["last_eval_step"],
-                                                                loop["eval_success"])
-        log.load_state(loop["log"])
-        print(f"resuming {run_dir} from step {resume_step} ({os.path.basename(resume_path)})", flush=True)
+    # ---- bookkeeping (skip on a first read): logs, checkpoints, signals; a resumed run goes on
+    # exactly where its checkpoint left off
+    run = run_bookkeeping.Run(args, total_timesteps, EVAL_COLUMNS)
+    with run:
+        saved = run.start(agents=agents, buffers=buffers, pool=pool, goal_source=goal_source, env=env,
+                          eval_env=eval_env, rng=rng, loop=lambda: dict(
+                              mode=mode, obs=obs, n_forward=n_forward, attempt=dict(attempt), eval_success=eval_success,
+                              deployed_policy_metric=deployed_policy_metric, last_eval_step=last_eval_step))
+        if saved:
+            mode, obs, n_forward, eval_success = saved["mode"], saved["obs"], saved["n_forward"], saved["eval_success"]
+            deployed_policy_metric, last_eval_step = saved["deployed_policy_metric"], saved["last_eval_step"]
+            attempt = collections.defaultdict(list, saved["attempt"])
 
-    def save_checkpoint(next_step):
-        loop = {"mode": mode, "obs": obs, "n_forward": n_forward, "attempt": {k: np.asarray(v) for k, v in attempt.items()},
-                "deployed_policy_metric": deployed_policy_metric, "last_eval_step": last_eval_step,
-                "eval_success": eval_success, "log": log.state()}
-        log.flush()  # the csv rows up to this step are on disk before the checkpoint that counts them
-        return write_checkpoint(run_dir, next_step, make_checkpoint(args, next_step, agents, buffers, pool, goals, env,
-                                                                    eval_env, rng, losses, loop))
-
-    stop = StopSignals()
-    global_step, next_step, last_checkpoint, diverged = resume_step, resume_step, None, None
-    try:
         # Algorithm 1, lines 3 and 5 in one loop over env steps: an attempt (line 5's inner loop)
         # ends at its goal or its length, then lines 12-17 run and the next attempt starts.  Two
         # departures from the paper's order: the update (line 9) runs before env.step, on the
         # transitions stored so far, and transitions enter the buffer (line 8) when their attempt
-        # ends, so that HER can relabel them with the attempt's later states.
-        for global_step in range(resume_step, total_timesteps + 1):  # the last pass only evaluates
-            final = global_step == total_timesteps
-            if (final or stop.received is not None) and args.checkpoint_frequency and (
-                    last_checkpoint is None or checkpoint_step(last_checkpoint) != global_step):
-                last_checkpoint = save_checkpoint(global_step)  # a stopped run resumes here, a finished one extends
-            if stop.received is not None:
-                break
-            if global_step % args.eval_frequency == 0 or final:
+        # ends.  C-learning's relabelling needs only s', so the second one only keeps this loop
+        # the same as ibc_sac_continuous.py's, where HER relabels with the attempt's later states.
+        for global_step in run.steps():  # up to total_timesteps, included: the last pass only evaluates
+            if global_step % args.eval_frequency == 0 or global_step == total_timesteps:
                 # ---- evaluation of the deployed (forward) policy --------------------------------
                 success, ret, distance, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes,
                                                           args.capture_video, view)
@@ -901,23 +871,20 @@ def train(args: Args, env=None, eval_env=None):
                 if global_step > last_eval_step:
                     deployed_policy_metric += (1.0 - eval_success) * (global_step - last_eval_step)
                 last_eval_step, eval_success = global_step, success
-                log.evaluation(global_step, {"success_rate": success, "return": ret, "normalized_distance": distance,
+                run.evaluation(global_step, {"success_rate": success, "return": ret, "normalized_distance": distance,
                                              "deployed_policy_metric": deployed_policy_metric}, frames)
-            if final:
+            if global_step == total_timesteps:
                 break
             agent, buffer = agents[mode], buffers[mode]
 
             # ---- line 6: act; line 9: update only the acting agent (one gradient step per env step)
             seen = view(obs, mode)
-            policy_input = agent_input(seen)
             if global_step < args.random_steps:
                 action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
             else:
-                action = agent.act(policy_input, deterministic=False)
+                action = agent.act(agent_input(seen), deterministic=False)
             if global_step >= args.learning_starts and len(buffer) > 0:
-                new_losses = agent.update(buffer.sample(args.batch_size), global_step)
-                check_finite(new_losses, f"{mode} agent's")
-                losses.setdefault(mode, {}).update(new_losses)
+                run.record_losses(mode, agent.update(buffer.sample(args.batch_size), global_step))
 
             next_obs, _reward, terminated, truncated, info = env.step(action)  # line 7; the reward is never used
             for key, value in (("obs", obs["observation"]), ("ag", seen["achieved_goal"]),
@@ -933,7 +900,7 @@ def train(args: Args, env=None, eval_env=None):
             if succeeded or len(attempt["action"]) >= attempt_length or truncated or terminated:
                 buffer.add_attempt(  # line 8, for the whole attempt
                     *(np.asarray(attempt[k]) for k in ("obs", "ag", "action", "next_obs", "next_ag")))
-                log.attempt(global_step + 1, mode, succeeded, len(attempt["action"]))
+                run.attempt(global_step + 1, mode, succeeded, len(attempt["action"]))
                 if mode == "forward":
                     n_forward += 1
                     if args.curriculum and not args.oracle:  # the pool is read only by curriculum updates
@@ -947,34 +914,14 @@ def train(args: Args, env=None, eval_env=None):
                 else:
                     # Algorithm 1, lines 12-14: update T-hat by solving Eq. (hgg) once every N forward attempts
                     if args.curriculum and mode == "forward" and n_forward % args.curriculum_update_frequency == 0:
-                        log.curriculum(global_step, goals.update(pool, value_fn), goals_image(task, goals))
+                        curriculum_stats = goal_source.update(pool, value_fn)
+                        run.curriculum(global_step, curriculum_stats, goals_image(task, goal_source))
                     # Algorithm 1, lines 15-17: the switching rule; then line 4: the next curriculum goal
                     mode = next_mode(mode, succeeded, "auxiliary" in agents, args.always_auxiliary)
-                    obs = env.set_goal(draw_goal(task, goals, mode, obs, args.goal_draws, env.sample_task_goal), mode)
+                    goal = draw_goal(task, goal_source, mode, obs, args.goal_draws, env.sample_task_goal)
+                    obs = env.set_goal(goal, mode)
                 attempt = collections.defaultdict(list)
-
-            # ---- bookkeeping: checkpoints and the progress line -------------------------------
-            step = next_step = global_step + 1
-            if args.checkpoint_frequency and step % args.checkpoint_frequency == 0:
-                last_checkpoint = save_checkpoint(step)
-            if step % args.log_frequency == 0:
-                log.progress(step, losses, eval_success)
-    except Diverged as err:
-        # no evaluation is ever recorded from a non-finite policy, and no NaN model is saved
-        diverged = f"diverged at step {global_step} ({err} not finite)"
-    finally:
-        if args.save_model and diverged is None:
-            save_model(run_dir, args, agents)
-        stop.restore()
-        log.close()
-        env.close()
-        eval_env.close()
-    if diverged is not None:
-        good = latest_checkpoint(run_dir)
-        raise Diverged(f"{diverged}; " + (f"last good checkpoint: {good}" if good else f"no checkpoint to go back to in {run_dir}"))
-    if stop.received is not None:
-        stop.report(next_step, last_checkpoint, args, run_name)
-    return {"run_dir": run_dir, "stopped_by": stop.received and int(stop.received)}
+    return run.result()
 
 
 # =============================================================================================
@@ -1012,432 +959,20 @@ def logits_for_many_actions(classifier, x, actions):
 
 
 # =============================================================================================
-# Run logs, signals and checkpoints (bookkeeping: skip on a first read)
+# Flag checks (bookkeeping: skip on a first read); the checks both scripts share are in run_bookkeeping.py
 # =============================================================================================
-class RunLog:
-    """What a run writes for its user: tensorboard (and wandb with --track), ``eval.csv`` (one
-    row per evaluation), ``attempts.csv`` (one row per attempt, at the step it ended), videos,
-    and the progress line with SPS and ETA.  It also keeps the statistics those report over the
-    recent attempts.  A resumed run drops whatever the killed one logged after its checkpoint."""
-
-    def __init__(self, args, run_dir, resume_step, total_timesteps, eval_columns):
-        from torch.utils.tensorboard import SummaryWriter
-
-        run_name = os.path.basename(run_dir)
-        if args.track:
-            import wandb
-
-            wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                       config=vars(args), name=run_name, save_code=True)
-        self.writer = SummaryWriter(run_dir, purge_step=resume_step or None)
-        if not resume_step:
-            self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items()))
-            with open(os.path.join(run_dir, "run_config.json"), "w") as f:  # what a resume is checked against
-                json.dump(asdict(args) | {"checkpoint_format": CHECKPOINT_FORMAT} | run_bookkeeping.code_version(), f,
-                          indent=1)
-        self.video_dir = f"videos/{run_name}" if args.capture_video else None
-        if self.video_dir:
-            os.makedirs(self.video_dir, exist_ok=True)
-        self.eval_columns = ["step", "wall_seconds"] + list(eval_columns)
-        self.eval_csv = open_csv(os.path.join(run_dir, "eval.csv"), ",".join(self.eval_columns), resume_step)
-        self.attempts_csv = open_csv(os.path.join(run_dir, "attempts.csv"), "step,mode,succeeded,length", resume_step + 1)
-        self.total_timesteps = total_timesteps
-        self.start_time = time.time()
-        self.last_log = (resume_step, self.start_time)  # the last progress line, for the recent SPS and ETA
-        self.recent_modes = collections.deque(maxlen=1000)  # 1 = auxiliary attempt (Fig. fb-ratio)
-        self.recent_forward_success = collections.deque(maxlen=100)
-
-    def state(self) -> dict:
-        return {"recent_modes": list(self.recent_modes), "recent_forward_success": list(self.recent_forward_success),
-                "elapsed": time.time() - self.start_time}
-
-    def load_state(self, state: dict) -> None:
-        self.recent_modes.extend(state["recent_modes"])
-        self.recent_forward_success.extend(state["recent_forward_success"])
-        self.start_time = time.time() - state["elapsed"]
-
-    def auxiliary_ratio(self) -> float:
-        return float(np.mean(self.recent_modes)) if self.recent_modes else 0.0
-
-    def attempt(self, step, mode, succeeded, length):
-        self.recent_modes.append(mode == "auxiliary")
-        if mode == "forward":
-            self.recent_forward_success.append(succeeded)
-        self.attempts_csv.write(f"{step},{mode},{int(succeeded)},{length}\n")
-
-    def evaluation(self, step, metrics: dict, frames):
-        """One eval.csv row (plus the auxiliary ratio over the last 1000 attempts), eval/* in
-        tensorboard, the video of the first episode, and an [eval] line."""
-        values = dict(metrics, auxiliary_ratio=self.auxiliary_ratio())
-        self.eval_csv.write(",".join([str(step), f"{time.time() - self.start_time:.1f}"]
-                                     + [f"{values[c]:.6g}" for c in self.eval_columns[2:]]) + "\n")
-        self.eval_csv.flush()
-        for key, value in metrics.items():
-            self.writer.add_scalar(f"eval/{key}", value, step)
-        if frames:
-            import imageio
-
-            imageio.mimsave(f"{self.video_dir}/eval_step{step}.mp4", frames, fps=25)
-        shown = {"success_rate": ("success", ".2f"), "return": ("return", "7.2f"),
-                 "normalized_distance": ("normalized distance", ".3f"), "deployed_policy_metric": ("D(A)", ".0f")}
-        print(f"[eval] step {step:>9d} | " + " | ".join(f"{shown[k][0]} {v:{shown[k][1]}}" for k, v in metrics.items()), flush=True)
-
-    def curriculum(self, step, stats: dict, image):
-        for key, value in stats.items():
-            self.writer.add_scalar(f"curriculum/{key}", value, step)
-        self.writer.add_image("curriculum/goals", image, step, dataformats="HWC")
-
-    def progress(self, step, losses: dict, eval_success):
-        sps = int(step / (time.time() - self.start_time))
-        fwd_success = float(np.mean(self.recent_forward_success)) if self.recent_forward_success else 0.0
-        self.writer.add_scalar("charts/SPS", sps, step)
-        self.writer.add_scalar("charts/auxiliary_episode_ratio", self.auxiliary_ratio(), step)
-        self.writer.add_scalar("charts/forward_attempt_success", fwd_success, step)
-        for m, ls in losses.items():
-            for key, value in ls.items():
-                self.writer.add_scalar(f"losses/{m}_{key}", float(value), step)
-        now = time.time()
-        recent_sps = (step - self.last_log[0]) / max(now - self.last_log[1], 1e-9)
-        self.last_log = (step, now)
-        eta = format_duration((self.total_timesteps - step) / max(recent_sps, 1e-9))
-        print(f"step {step:>9d}/{self.total_timesteps} | SPS {sps:5d} | ETA {eta} | eval success {eval_success:.2f} | "
-              f"forward attempt success {fwd_success:.2f} | auxiliary ratio {self.auxiliary_ratio():.2f}", flush=True)
-
-    def flush(self):
-        for f in (self.eval_csv, self.attempts_csv):
-            f.flush()
-            os.fsync(f.fileno())
-
-    def close(self):
-        self.writer.close()
-        self.eval_csv.close()
-        self.attempts_csv.close()
-
-
-class StopSignals:
-    """SIGINT, SIGTERM (timeouts, docker stop, schedulers) and SIGUSR1/SIGUSR2 (schedulers'
-    warnings) end the run after the current step: the model is saved and the logs are closed,
-    then main exits with 128 + the signal number.  A second SIGINT stops at once.  ``received``
-    is the first signal's number (None: none yet)."""
-
-    def __init__(self):
-        self.received, self.previous = None, {}
-        handled = [signal.SIGINT, signal.SIGTERM] + [getattr(signal, n) for n in ("SIGUSR1", "SIGUSR2") if hasattr(signal, n)]
-        if threading.current_thread() is threading.main_thread():  # signals reach the main thread only
-            self.previous = {sig: signal.signal(sig, self._handle) for sig in handled}
-
-    def _handle(self, signum, frame):
-        if self.received == signal.SIGINT and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.received = signum
-
-    def restore(self):
-        for sig, handler in self.previous.items():
-            signal.signal(sig, handler)
-
-    def report(self, step, last_checkpoint, args, run_name):
-        print(f"stopped by {signal.Signals(self.received).name} at step {step}: logs closed"
-              + (", model saved" if args.save_model else "")
-              + (f", checkpoint {last_checkpoint} (" + ("run the same command to resume)" if args.run_name else
-                                                           f"resume with --run-name {run_name})") if last_checkpoint else ""),
-              flush=True)
-
-
-def save_model(run_dir, args, agents):
-    path = os.path.join(run_dir, f"{args.exp_name}.cleanrl_model")
-    torch.save({m: a.state_dict() for m, a in agents.items()} | {"args": asdict(args)}, path + ".tmp")
-    os.replace(path + ".tmp", path)  # a second signal during the save never tears the model
-    print(f"model saved to {path}", flush=True)
-
-
-def make_checkpoint(args, step, agents, buffers, pool, goals, env, eval_env, rng, losses, loop) -> dict:
-    """Everything the loop needs to continue at ``step`` as if nothing happened: tensors under
-    "torch", plain Python and numpy under "plain" (so that torch.load(weights_only=True) reads it)."""
-    for m, a in agents.items():  # a checkpoint is always a good one to go back to
-        check_finite({"actor": torch.cat([p.detach().flatten() for p in a.actor.parameters()]),
-                      "critic": torch.cat([p.detach().flatten() for p in a.critic.parameters()])}, f"{m} agent's weights")
-    on_cuda = agents["forward"].device.type == "cuda"
-    return {"step": step, "args": asdict(args),
-            "torch": {"agents": {m: a.checkpoint_state() for m, a in agents.items()}, "losses": losses,
-                      "torch_rng": torch.get_rng_state(), "cuda_rng": torch.cuda.get_rng_state_all() if on_cuda else []},
-            "plain": to_plain({"buffers": {m: b.state() for m, b in buffers.items()}, "pool": list(pool.trajectories),
-                               "goals": goals.state(), "env": env.get_state(), "eval_env": eval_env.get_state(),
-                               "rng": rng.bit_generator.state, "python_random": random.getstate(),
-                               "numpy_random": np.random.get_state(), "loop": loop})}
-
-
-def restore_checkpoint(path, agents, buffers, pool, goals, env, eval_env, rng):
-    """The inverse of make_checkpoint: restores every part in place; returns (loop, losses)."""
-    ckpt = load_checkpoint(path)
-    for m, state in ckpt["torch"]["agents"].items():
-        agents[m].load_checkpoint_state(state)
-    torch.set_rng_state(ckpt["torch"]["torch_rng"])
-    if agents["forward"].device.type == "cuda" and ckpt["torch"]["cuda_rng"]:
-        torch.cuda.set_rng_state_all(ckpt["torch"]["cuda_rng"])
-    plain = ckpt["plain"]
-    for m, state in plain["buffers"].items():
-        buffers[m].load_state(state)
-    pool.trajectories.extend(plain["pool"])
-    goals.load_state(plain["goals"])
-    env.set_state(plain["env"])
-    eval_env.set_state(plain["eval_env"])
-    rng.bit_generator.state = plain["rng"]
-    random.setstate(plain["python_random"])
-    np.random.set_state(plain["numpy_random"])
-    return plain["loop"], ckpt["torch"]["losses"]
-
-
-# =============================================================================================
-# Checkpoint files, csv logs and run names (bookkeeping: skip on a first read)
-# =============================================================================================
-# Flags that may differ when a run is resumed: they change where and what is logged, not what is
-# learned.  --total-timesteps may grow (the run is extended).
-RESUMABLE_CHANGES = {"total_timesteps", "run_name", "track", "wandb_project_name", "wandb_entity", "capture_video",
-                     "save_model", "checkpoint_frequency", "log_frequency"}
-# What a checkpoint holds changes with this script; run_config.json records the layout a run's
-# checkpoints have, so a run checkpointed by another layout is refused up front, not half-loaded.
-CHECKPOINT_FORMAT = 2
-
-
-def checkpoint_step(path: str) -> int:
-    return int(os.path.basename(path)[len("checkpoint_"):-len(".pt")])
-
-
-def list_checkpoints(run_dir: str) -> list:
-    """The run's checkpoints, oldest first."""
-    return sorted(glob.glob(os.path.join(run_dir, "checkpoint_*.pt")), key=checkpoint_step)
-
-
-def latest_checkpoint(run_dir: str) -> Optional[str]:
-    found = list_checkpoints(run_dir)
-    return found[-1] if found else None
-
-
-def write_checkpoint(run_dir: str, step: int, ckpt: dict, keep: int = 2) -> str:
-    """Atomic: written under a temporary name, then renamed, so a kill during the write leaves
-    the previous checkpoint usable.  Keeps the last ``keep``."""
-    path = os.path.join(run_dir, f"checkpoint_{step:012d}.pt")
-    with open(path + ".tmp", "wb") as f:
-        torch.save(ckpt, f)
-        f.flush()
-        os.fsync(f.fileno())  # on disk before the rename, so a crash cannot leave a torn latest file
-    os.replace(path + ".tmp", path)
-    for stale in glob.glob(os.path.join(run_dir, "checkpoint_*.pt.tmp")):
-        os.remove(stale)
-    for old in list_checkpoints(run_dir)[:-keep]:
-        os.remove(old)
-    return path
-
-
-def load_checkpoint(path: str) -> dict:
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain python only
-    ckpt["plain"] = from_plain(ckpt["plain"])
-    return ckpt
-
-
-def to_plain(x):
-    """numpy -> torch tensors and python scalars, so that a checkpoint loads with weights_only=True."""
-    if isinstance(x, np.ndarray):
-        return torch.from_numpy(np.ascontiguousarray(x.astype(np.int64) if x.dtype == np.uint32 else x))
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, dict):
-        return {k: to_plain(v) for k, v in x.items()}
-    if isinstance(x, (list, collections.deque)):
-        return [to_plain(v) for v in x]
-    if isinstance(x, tuple):
-        return tuple(to_plain(v) for v in x)
-    return x
-
-
-def from_plain(x):
-    if isinstance(x, torch.Tensor):
-        return x.numpy()
-    if isinstance(x, dict):
-        return {k: from_plain(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [from_plain(v) for v in x]
-    if isinstance(x, tuple):
-        return tuple(from_plain(v) for v in x)
-    return x
-
-
-def open_csv(path: str, header: str, keep_before: int):
-    """One of the run's csv logs, for appending.  A resumed run keeps the rows whose step is before
-    ``keep_before`` (what the checkpoint had logged) and drops those the killed run wrote after
-    it, so no row is duplicated or missing."""
-    rows = []
-    if keep_before and os.path.exists(path):
-        with open(path) as f:
-            lines = f.read().split("\n")[1:-1]  # complete lines only: a kill may have cut the last one
-        rows = [line for line in lines if line.count(",") == header.count(",") and int(line.split(",")[0]) < keep_before]
-    with open(path + ".tmp", "w") as f:  # a kill while rewriting never loses the rows
-        f.write("\n".join([header] + rows) + "\n")
-    os.replace(path + ".tmp", path)
-    return open(path, "a")
-
-
-def check_resume(args: Args) -> list:
-    """An existing run directory is resumed only from its own checkpoint and with the same flags."""
-    run_dir = os.path.join("runs", args.run_name)
-    latest = latest_checkpoint(run_dir)
-    config = os.path.join(run_dir, "run_config.json")
-    if latest is None or not os.path.exists(config):
-        return [f"runs/{args.run_name} already exists and holds no checkpoint: choose another --run-name "
-                "(a finished or foreign run is never mixed into)"]
-    with open(config) as f:
-        saved = json.load(f)
-    layout = saved.pop("checkpoint_format", 1)
-    for key in ("git_commit", "git_dirty"):  # the code that ran; benchmarks/reproduce.py checks it
-        saved.pop(key, None)
-    if layout != CHECKPOINT_FORMAT:
-        return [f"runs/{args.run_name} was checkpointed by another version of this script (checkpoint format {layout}, "
-                f"this one reads {CHECKPOINT_FORMAT}): choose another --run-name"]
-    new = json.loads(json.dumps(asdict(args)))
-    errors = [f"--{k.replace('_', '-')} {new.get(k)} contradicts {saved.get(k)} of the checkpointed run runs/{args.run_name}: "
-              "resume with the same flags, or choose another --run-name"
-              for k in sorted(set(saved) | set(new)) if k not in RESUMABLE_CHANGES and saved.get(k) != new.get(k)]
-    total = args.total_timesteps or envs_reset_free.get_task(args.env_id).total_timesteps
-    if total < checkpoint_step(latest):
-        errors.append(f"--total-timesteps {total} is below the checkpoint's step {checkpoint_step(latest)}: a run is never shortened")
-    return errors
-
-
-def variant_name(args: Args) -> str:
-    """A short name for the variant a run trains (part of the default run name)."""
-    if args.oracle:
-        return "oracle"
-    if not args.auxiliary:
-        return "naive" if not args.curriculum else "ibc-no-auxiliary"
-    if args.always_auxiliary:
-        return "fbrl" if not args.curriculum else "ibc-always-auxiliary"
-    return "ibc" if args.curriculum else "ibc-no-bidirectional"
-
-
-def default_run_name(args: Args) -> str:
-    """env id, experiment, variant, seed, start time and process id: unique even for two
-    starts in the same second."""
-    name = f"{args.env_id}__{args.exp_name}__{variant_name(args)}__{args.seed}__{int(time.time())}_{os.getpid()}"
-    suffix = 1
-    while os.path.exists(os.path.join("runs", name + (f"_{suffix}" if suffix > 1 else ""))):
-        suffix += 1  # a second run of this process within the same second
-    return name + (f"_{suffix}" if suffix > 1 else "")
-
-
-def format_duration(seconds: float) -> str:
-    seconds = int(seconds)
-    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
-
-
-# =============================================================================================
-# Flag checks (bookkeeping: skip on a first read)
-# =============================================================================================
-def available_memory_bytes() -> int:
-    """MemAvailable (free memory plus reclaimable cache) where the system reports it."""
-    try:
-        with open("/proc/meminfo") as f:
-            return next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
-    except (OSError, StopIteration, ValueError):
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return 2**62
-
-
-def check_memory(args: Args) -> list:
-    """Refuse sizes whose buffers would not fit in memory (they are filled lazily, so numpy would
-    only fail hours in) or whose curriculum cost tensor (pool x attempt length x K) would not."""
-    task = envs_reset_free.get_task(args.env_id)
-    agents = 1 if (args.oracle or not args.auxiliary) else 2
-    buffers = agents * args.buffer_size * REPLAY_BUFFER.bytes_per_transition(task)
-    curriculum = 0 if not args.curriculum else 4 * 8 * args.curriculum_pool_size * (task.attempt_length + 1) * (
-        args.num_curriculum_goals + task.observation_dim)
-    available = available_memory_bytes()
-    errors = []
-    if buffers > available:
-        errors.append(f"--buffer-size {args.buffer_size} needs {buffers / 2**30:.1f} GiB for {agents} replay buffer(s), "
-                      f"more than the {available / 2**30:.1f} GiB available")
-    if curriculum > available:
-        errors.append(f"--curriculum-pool-size {args.curriculum_pool_size} with --num-curriculum-goals "
-                      f"{args.num_curriculum_goals} needs {curriculum / 2**30:.1f} GiB per curriculum update, "
-                      f"more than the {available / 2**30:.1f} GiB available")
-    return errors
-
-
-def parse_step_counts(argv: list) -> list:
-    """Accept integer-valued scientific notation for integer flags: --total-timesteps 2e6."""
-    int_flags = {f"--{f.name.replace('_', '-')}" for f in fields(Args) if f.type in (int, Optional[int], "int")}
-    out, expect = [], False
-    for token in argv:
-        name, eq, value = token.partition("=")
-        if expect or (eq and name in int_flags):
-            text = token if expect else value
-            try:
-                number = float(text)
-                if "e" in text.lower() and number.is_integer():
-                    text = str(int(number))
-            except ValueError:
-                pass
-            token = text if expect else f"{name}={text}"
-        expect = (not eq) and token in int_flags
-        out.append(token)
-    return out
+EVAL_COLUMNS = ["success_rate", "return", "deployed_policy_metric", "auxiliary_ratio", "normalized_distance"]
 
 
 def check_args(args: Args) -> list:
     """Every invalid flag value or contradictory variant, as one message each."""
-    errors = []
-    for f in fields(args):
-        value = getattr(args, f.name)
-        if isinstance(value, float) and not math.isfinite(value):
-            errors.append(f"--{f.name.replace('_', '-')} must be finite, got {value}")
-    if not 0 <= args.seed < 2**32:
-        errors.append(f"--seed must be in [0, 2**32 - 1] (numpy's seed range), got {args.seed}")
-    for flag, name in (("--exp-name", args.exp_name), ("--run-name", args.run_name)):
-        if name is not None and (not name or "/" in name or os.sep in name or ".." in name):
-            errors.append(f"{flag} {name!r} must be a plain name: no path separators and no '..'")
-    if args.run_name and os.path.exists(os.path.join("runs", args.run_name)):
-        errors += check_resume(args)
-    positive = ["eval_frequency", "num_eval_episodes", "log_frequency", "critic_hidden_dim", "critic_hidden_depth",
-                "critic_target_update_frequency", "actor_hidden_dim", "actor_hidden_depth", "actor_update_frequency",
-                "batch_size", "buffer_size", "curriculum_pool_size", "num_curriculum_goals",
-                "curriculum_update_frequency", "curriculum_value_samples"]
-    if args.checkpoint_frequency < 0:
-        errors.append(f"--checkpoint-frequency must be >= 0, got {args.checkpoint_frequency}")
-    for name in positive:
-        if getattr(args, name) <= 0:
-            errors.append(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
-    for name in ["random_steps", "learning_starts", "goal_draws"]:
-        if getattr(args, name) < 0:
-            errors.append(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
-    if args.total_timesteps is not None and args.total_timesteps <= 0:
-        errors.append(f"--total-timesteps must be positive, got {args.total_timesteps}")
-    total = args.total_timesteps or envs_reset_free.get_task(args.env_id).total_timesteps
-    if total <= args.learning_starts:
-        errors.append(f"--total-timesteps {total} is not above --learning-starts {args.learning_starts}: "
-                      "no gradient step would ever run")
-    errors += check_memory(args)
-    if args.batch_size > args.buffer_size:
-        errors.append(f"--batch-size {args.batch_size} is larger than --buffer-size {args.buffer_size}")
+    errors = run_bookkeeping.check_args(args, CLearningReplayBuffer.bytes_per_transition)
     if args.batch_size < 2:
         errors.append(f"--batch-size must be at least 2 (positives and random goals), got {args.batch_size}")
-    if not 0.0 < args.gamma < 1.0:
-        errors.append(f"--gamma must be in (0, 1), got {args.gamma}")
-    if not 0.0 < args.critic_target_tau <= 1.0:
-        errors.append(f"--critic-target-tau must be in (0, 1], got {args.critic_target_tau}")
     if not 0.0 < args.relabel_next_prob < 1.0:
         errors.append(f"--relabel-next-prob must be in (0, 1), got {args.relabel_next_prob}")
-    for name in ["learning_rate", "w_clipping", "lipschitz_l"]:
-        if getattr(args, name) <= 0:
-            errors.append(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
-    if args.curriculum_c < 0:
-        errors.append(f"--curriculum-c must be >= 0, got {args.curriculum_c}")
-    if args.curriculum and args.num_curriculum_goals > args.curriculum_pool_size:
-        errors.append(f"--num-curriculum-goals {args.num_curriculum_goals} exceeds --curriculum-pool-size "
-                      f"{args.curriculum_pool_size}: the matching needs at least K candidate trajectories")
-    if args.always_auxiliary and not args.auxiliary:
-        errors.append("--always-auxiliary contradicts --no-auxiliary")
+    if args.w_clipping <= 0:
+        errors.append(f"--w-clipping must be positive, got {args.w_clipping}")
     if args.oracle and (args.always_auxiliary or not args.auxiliary):
         errors.append("--oracle is episodic single-agent C-learning: it takes neither --always-auxiliary nor --no-auxiliary")
     if args.oracle and args.curriculum:
@@ -1446,30 +981,7 @@ def check_args(args: Args) -> list:
 
 
 def main(argv=None):
-    args = tyro.cli(Args, args=parse_step_counts(sys.argv[1:] if argv is None else list(argv)))
-    try:
-        envs_reset_free.get_task(args.env_id)
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
-    errors = check_args(args)
-    if args.track:
-        try:
-            import wandb  # noqa: F401
-        except ImportError:
-            errors.append("--track needs wandb: pip install wandb")
-    if errors:
-        for e in errors:
-            print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
-    try:
-        run = train(args)
-    except Diverged as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(3)
-    if run["stopped_by"]:
-        sys.exit(128 + run["stopped_by"])
-    return run
+    return run_bookkeeping.main(Args, train, check_args, argv)
 
 
 if __name__ == "__main__":

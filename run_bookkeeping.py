@@ -1,10 +1,69 @@
 """Run bookkeeping that both training scripts share: what a long run needs and the algorithm
-does not.  Nothing here is an equation of the paper or a hyperparameter; the scripts hold all of
-those, so every line of the algorithm stays readable in one file.  This module never imports a
-training script: whatever it needs from one is handed to it."""
+does not -- the run directory and its lock, tensorboard and the csv logs, the progress line,
+checkpoints (written atomically, checked by a digest, with a fallback), exact resume, signals,
+run names, flag checks and the command-line entry point.
 
+Nothing here is an equation of the paper or a hyperparameter: the scripts hold all of those, so
+every line of the algorithm stays readable in one file.  This module never imports a training
+script; what it needs from one (its Args, its train(), its replay buffer's size per
+transition) is handed to it.
+
+A script's train() drives a ``Run``::
+
+    run = Run(args, total_timesteps, eval_columns)      # directory, lock, signals
+    saved = run.start(agents=..., buffers=..., env=..., loop=lambda: {...})  # resume if possible
+    with run:                                             # closes logs, saves the model
+        for global_step in run.steps():                   # checkpoints and progress lines
+            ...
+            run.record_losses(mode, losses); run.attempt(...); run.evaluation(...)
+    return run.result()
+"""
+
+import collections
+import fcntl
+import glob
+import hashlib
+import json
+import math
 import os
+import random
+import signal
 import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, fields
+from typing import Callable, Optional
+
+import numpy as np
+import torch
+
+import envs_reset_free
+
+RUNS = "runs"  # every run lives in runs/<run name>/ under the working directory
+# What a checkpoint holds changes with the scripts; run_config.json records the layout a run's
+# checkpoints have, so a run checkpointed by another layout is refused up front, not half-loaded.
+CHECKPOINT_FORMAT = 3
+# Flags that may differ when a run is resumed: they change where and what is logged, not what is
+# learned.  --total-timesteps may grow (the run is extended).
+RESUMABLE_CHANGES = {"total_timesteps", "run_name", "track", "wandb_project_name", "wandb_entity", "capture_video",
+                     "save_model", "checkpoint_frequency", "log_frequency"}
+PROGRESS_SECONDS = 30.0  # a progress line at least this often, whatever --log-frequency says
+MAX_NAME = 200  # characters of a run or experiment name (file names end at 255)
+
+
+class Diverged(RuntimeError):
+    """A loss or a network output became non-finite: the run stops rather than act on it."""
+
+
+class RunError(RuntimeError):
+    """A run that cannot start or go on, for a reason the user can fix: main prints it as one line."""
+
+
+def check_finite(values: dict, what: str) -> None:
+    bad = [k for k, v in values.items() if not torch.isfinite(torch.as_tensor(v)).all()]
+    if bad:
+        raise Diverged(f"{what} {', '.join(bad)}")
 
 
 def code_version(path: str = __file__) -> dict:
@@ -21,4 +80,756 @@ def code_version(path: str = __file__) -> dict:
                                 capture_output=True, text=True, timeout=30)
     except (OSError, subprocess.SubprocessError):
         return unknown
-    return {"git_commit": head.stdout.strip(), "git_dirty": bool(status.stdout.strip()) if status.returncode == 0 else None}
+    dirty = bool(status.stdout.strip()) if status.returncode == 0 else None
+    return {"git_commit": head.stdout.strip(), "git_dirty": dirty}
+
+
+# =============================================================================================
+# The run a training script drives
+# =============================================================================================
+class Run:
+    """One training run: its directory ``runs/<run name>``, held by one process at a time; the
+    logs; the checkpoints of everything handed to ``start``; the stop signals."""
+
+    def __init__(self, args, total_timesteps: int, eval_columns: list):
+        self.args, self.total_timesteps, self.eval_columns = args, total_timesteps, list(eval_columns)
+        self.name = args.run_name or default_run_name(args)
+        self.dir = os.path.join(RUNS, self.name)
+        try:
+            os.makedirs(self.dir, exist_ok=True)
+        except OSError as err:
+            raise RunError(f"cannot create the run directory {self.dir}: {err.strerror or err}") from err
+        self.lock = RunLock(self.dir)
+        self.stop = StopSignals()
+        self.parts, self.loop_state, self.log = {}, None, None
+        self.resume_step, self.last_checkpoint, self.last_checkpoint_step, self.losses = 0, None, None, {}
+        self.step, self.diverged = 0, None
+
+    # ---- start: resume from the newest checkpoint that verifies, else begin -----------------
+    def start(self, loop: Callable[[], dict], **parts) -> Optional[dict]:
+        """Hand over everything a checkpoint holds, once: ``parts`` are objects with
+        state()/load_state() (or get_state()/set_state(), or numpy Generators), or dicts of
+        them; ``loop`` returns the loop's own variables when called.  If the run has a
+        checkpoint, every part is restored in place and the loop variables it saved are
+        returned; otherwise None.  The csv logs are rewritten only after a restore succeeded."""
+        self.parts, self.loop_state = parts, loop
+        saved, path = None, None
+        for path in reversed(list_checkpoints(self.dir)):
+            problem = verify_checkpoint(path)
+            if problem is None:
+                try:
+                    saved = self._restore(load_checkpoint(path))
+                    break
+                except Exception as err:  # noqa: BLE001 -- a checkpoint that verifies but does not fit
+                    raise RunError(f"{path} verifies but does not restore ({type(err).__name__}: {err}): "
+                                   "choose another --run-name") from err
+            print(f"warning: {path} is damaged ({problem}); kept as {os.path.basename(path)}.damaged, "
+                  "trying the one before it", file=sys.stderr, flush=True)
+            os.replace(path, path + ".damaged")
+        if saved is None and glob.glob(os.path.join(self.dir, "checkpoint_*.pt.damaged")) and not list_checkpoints(self.dir):
+            raise RunError(f"no checkpoint of {self.dir} verifies: nothing to resume from; choose another --run-name")
+        if saved is not None:
+            self.resume_step = self.last_checkpoint_step = checkpoint_step(path)
+            self.last_checkpoint = path
+        self.log = RunLog(self.args, self.dir, self.resume_step, self.total_timesteps, self.eval_columns)
+        if saved is not None:
+            self.log.load_state(saved["run"]["log"])
+        self._banner(path if saved is not None else None)
+        return saved["loop"] if saved is not None else None
+
+    def _restore(self, ckpt: dict) -> dict:
+        for name, part in self.parts.items():
+            load_state_of(part, ckpt["parts"][name])
+        rng = ckpt["rng"]
+        random.setstate(rng["python"])
+        np.random.set_state(rng["numpy"])
+        torch.set_rng_state(rng["torch"])
+        if torch.cuda.is_available() and rng["cuda"]:
+            torch.cuda.set_rng_state_all(rng["cuda"])
+        self.losses = ckpt["run"]["losses"]
+        return ckpt
+
+    def _banner(self, resumed_from):
+        threads = torch.get_num_threads()
+        device = "cuda" if torch.cuda.is_available() and self.args.cuda else "cpu"
+        how = (f"resuming from step {self.resume_step} ({os.path.basename(resumed_from)})" if resumed_from
+               else "new run")
+        print(f"run {self.dir}: {how} | {self.args.env_id}, {self.total_timesteps} steps | device {device}, "
+              f"{threads} torch thread{'s' * (threads != 1)} | watch it: tensorboard --logdir {RUNS}", flush=True)
+        if resumed_from:  # the line a resumed run's log and the tests look for
+            print(f"resuming {self.dir} from step {self.resume_step} ({os.path.basename(resumed_from)})", flush=True)
+
+    # ---- the loop ---------------------------------------------------------------------------
+    def steps(self):
+        """The global steps from the resume step to the budget, both included (the last one
+        only evaluates).  Between two steps: the progress line (every --log-frequency steps,
+        and at least every 30 s on the terminal), then a checkpoint where one is due (every
+        --checkpoint-frequency steps, at the end, and on a stop signal, after which no step
+        follows)."""
+        args, last_print = self.args, time.time()
+        for step in range(self.resume_step, self.total_timesteps + 1):
+            if step % args.log_frequency == 0 and (step > 0 or self.resume_step):
+                self.log.progress(step, self.losses)  # also at the resume step: the purged point comes back
+                last_print = time.time()
+            elif time.time() - last_print > PROGRESS_SECONDS:
+                self.log.progress(step, self.losses, terminal_only=True)
+                last_print = time.time()
+            due = step > self.resume_step and step % max(args.checkpoint_frequency, 1) == 0
+            final = step == self.total_timesteps
+            if args.checkpoint_frequency and (due or final or self.stop.received is not None) \
+                    and self.last_checkpoint_step != step:
+                self.save_checkpoint(step)
+            self.step = step
+            if self.stop.received is not None:
+                return
+            yield step
+
+    def record_losses(self, mode: str, losses: dict) -> None:
+        check_finite(losses, f"{mode} agent's")
+        self.losses.setdefault(mode, {}).update(losses)
+
+    def attempt(self, step, mode, succeeded, length):
+        self.log.attempt(step, mode, succeeded, length)
+
+    def evaluation(self, step, metrics: dict, frames):
+        self.log.evaluation(step, metrics, frames)
+
+    def curriculum(self, step, stats: dict, image):
+        self.log.curriculum(step, stats, image)
+
+    # ---- checkpoints ------------------------------------------------------------------------
+    def save_checkpoint(self, step: int) -> str:
+        """Everything the loop needs to continue at ``step`` as if nothing happened."""
+        for name, agent in self.parts.get("agents", {}).items():  # a checkpoint is always a good one to go back to
+            check_finite({net: torch.cat([t.detach().flatten().float() for t in weights.values()])
+                          for net, weights in agent.state_dict().items() if isinstance(weights, dict)},
+                         f"{name} agent's weights")
+        self.log.flush()  # the csv rows up to this step are on disk before the checkpoint that counts them
+        ckpt = {"step": step, "args": asdict(self.args), "parts": to_plain(state_of(self.parts)),
+                "loop": to_plain(self.loop_state()), "run": {"losses": self.losses, "log": to_plain(self.log.state())},
+                "rng": {"python": to_plain(random.getstate()), "numpy": to_plain(np.random.get_state()),
+                        "torch": torch.get_rng_state(),
+                        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []}}
+        try:
+            self.last_checkpoint = write_checkpoint(self.dir, step, ckpt)
+        except OSError as err:
+            good = latest_good_checkpoint(self.dir)
+            raise RunError(f"cannot write a checkpoint to {self.dir}: {err.strerror or err}"
+                           + (f"; the last good one, {good}, is untouched" if good else "")) from err
+        self.last_checkpoint_step = step
+        return self.last_checkpoint
+
+    # ---- the end ----------------------------------------------------------------------------
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, err, tb):
+        if isinstance(err, Diverged):
+            self.diverged = f"diverged at step {self.step} ({err} not finite)"
+        try:
+            if self.args.save_model and self.diverged is None and self.parts.get("agents"):
+                save_model(self.dir, self.args, self.parts["agents"])  # also on a crash: the weights are finite
+        finally:
+            self.stop.restore()
+            closing = [self.log.close] if self.log is not None else []
+            closing += [self.parts[name].close for name in ("env", "eval_env") if name in self.parts]
+            for close in closing + [self.lock.release]:
+                try:
+                    close()
+                except OSError:  # e.g. a full disk while flushing: the error that stopped the run is the one to report
+                    pass
+        if self.diverged is not None:
+            good = latest_good_checkpoint(self.dir)
+            raise Diverged(f"{self.diverged}; " + (f"last good checkpoint: {good}" if good
+                                                   else f"no checkpoint to go back to in {self.dir}")) from err
+        if isinstance(err, OSError):
+            raise RunError(f"{getattr(err, 'filename', None) or self.dir}: {err.strerror or err}") from err
+        return False
+
+    def result(self) -> dict:
+        if self.stop.received is not None:
+            self.stop.report(self.step, self.last_checkpoint, self.args, self.name)
+        return {"run_dir": self.dir, "stopped_by": self.stop.received and int(self.stop.received)}
+
+
+def state_of(part):
+    """The checkpointable state of one part handed to Run.start (recursively for dicts)."""
+    if isinstance(part, dict):
+        return {k: state_of(v) for k, v in part.items()}
+    if isinstance(part, np.random.Generator):
+        return part.bit_generator.state
+    if hasattr(part, "get_state"):  # the environments
+        return part.get_state()
+    return part.state()
+
+
+def load_state_of(part, state) -> None:
+    if isinstance(part, dict):
+        for k, v in part.items():
+            load_state_of(v, state[k])
+    elif isinstance(part, np.random.Generator):
+        part.bit_generator.state = state
+    elif hasattr(part, "set_state"):
+        part.set_state(state)
+    else:
+        part.load_state(state)
+
+
+# =============================================================================================
+# Logs: tensorboard, eval.csv, attempts.csv, videos, the progress line
+# =============================================================================================
+class RunLog:
+    """What a run writes for its user: tensorboard (and wandb with --track), ``eval.csv`` (one
+    row per evaluation), ``attempts.csv`` (one row per attempt, at the step it ended), videos,
+    and the progress line with SPS and ETA.  It also keeps the statistics those report over the
+    recent attempts.  A resumed run drops whatever the killed one logged after its checkpoint."""
+
+    def __init__(self, args, run_dir, resume_step, total_timesteps, eval_columns):
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.args = args
+        run_name = os.path.basename(run_dir)
+        if args.track:
+            import wandb
+
+            wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                       config=vars(args), name=run_name, save_code=True)
+        self.writer = SummaryWriter(run_dir, purge_step=resume_step or None)
+        if not resume_step:
+            table = "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items())
+            self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
+            config = asdict(args) | {"checkpoint_format": CHECKPOINT_FORMAT} | code_version()
+            write_atomic(os.path.join(run_dir, "run_config.json"), json.dumps(config, indent=1))  # what a resume is checked against
+        self.video_dir = f"videos/{run_name}" if args.capture_video else None
+        if self.video_dir:
+            os.makedirs(self.video_dir, exist_ok=True)
+        self.eval_columns = ["step", "wall_seconds"] + list(eval_columns)
+        self.eval_csv = open_csv(os.path.join(run_dir, "eval.csv"), ",".join(self.eval_columns), resume_step)
+        self.attempts_csv = open_csv(os.path.join(run_dir, "attempts.csv"), "step,mode,succeeded,length",
+                                     resume_step + 1)
+        self.total_timesteps = total_timesteps
+        self.start_time = time.time()
+        self.last_log = (resume_step, self.start_time)  # the last progress line, for the recent SPS and ETA
+        self.recent_modes = collections.deque(maxlen=1000)  # 1 = auxiliary attempt (Fig. fb-ratio)
+        self.recent_forward_success = collections.deque(maxlen=100)
+        self.eval_success = float("nan")
+
+    def state(self) -> dict:
+        return {"recent_modes": list(self.recent_modes), "recent_forward_success": list(self.recent_forward_success),
+                "eval_success": self.eval_success, "elapsed": time.time() - self.start_time}
+
+    def load_state(self, state: dict) -> None:
+        self.recent_modes.extend(state["recent_modes"])
+        self.recent_forward_success.extend(state["recent_forward_success"])
+        self.eval_success = state["eval_success"]
+        self.start_time = time.time() - state["elapsed"]
+        self.last_log = (self.last_log[0], time.time())
+
+    def auxiliary_ratio(self) -> float:
+        return float(np.mean(self.recent_modes)) if self.recent_modes else 0.0
+
+    def attempt(self, step, mode, succeeded, length):
+        self.recent_modes.append(mode == "auxiliary")
+        if mode == "forward":
+            self.recent_forward_success.append(succeeded)
+        self.attempts_csv.write(f"{step},{mode},{int(succeeded)},{length}\n")
+
+    def evaluation(self, step, metrics: dict, frames):
+        """One eval.csv row (plus the auxiliary ratio over the last 1000 attempts), eval/* in
+        tensorboard, the video of the first episode, and an [eval] line."""
+        values = dict(metrics, auxiliary_ratio=self.auxiliary_ratio())
+        self.eval_success = metrics["success_rate"]
+        self.eval_csv.write(",".join([str(step), f"{time.time() - self.start_time:.1f}"]
+                                     + [f"{values[c]:.6g}" for c in self.eval_columns[2:]]) + "\n")
+        self.eval_csv.flush()
+        for key, value in metrics.items():
+            self.writer.add_scalar(f"eval/{key}", value, step)
+        if frames:
+            import imageio
+
+            path = f"{self.video_dir}/eval_step{step}.mp4"
+            imageio.mimsave(path, frames, fps=25)
+            if self.args.track:
+                import wandb
+
+                wandb.log({"videos/eval": wandb.Video(path, format="mp4")}, commit=False)
+        shown = {"success_rate": ("success", ".2f"), "return": ("return", "7.2f"),
+                 "normalized_distance": ("normalized distance", ".3f"), "deployed_policy_metric": ("D(A)", ".0f")}
+        print(f"[eval] step {step:>9d} | " + " | ".join(f"{shown[k][0]} {v:{shown[k][1]}}" for k, v in metrics.items()),
+              flush=True)
+
+    def curriculum(self, step, stats: dict, image):
+        for key, value in stats.items():
+            self.writer.add_scalar(f"curriculum/{key}", value, step)
+        self.writer.add_image("curriculum/goals", image, step, dataformats="HWC")
+
+    def progress(self, step, losses: dict, terminal_only=False):
+        """The progress line; with ``terminal_only`` (the 30-second lines between two log steps)
+        nothing goes to tensorboard, so the logged points never depend on the machine's speed."""
+        elapsed = max(time.time() - self.start_time, 1e-9)
+        sps = int(step / elapsed)
+        fwd_success = float(np.mean(self.recent_forward_success)) if self.recent_forward_success else 0.0
+        if not terminal_only:
+            self.writer.add_scalar("charts/SPS", sps, step)
+            self.writer.add_scalar("charts/auxiliary_episode_ratio", self.auxiliary_ratio(), step)
+            self.writer.add_scalar("charts/forward_attempt_success", fwd_success, step)
+            for m, ls in losses.items():
+                for key, value in ls.items():
+                    self.writer.add_scalar(f"losses/{m}_{key}", float(value), step)
+        now = time.time()
+        recent_sps = (step - self.last_log[0]) / max(now - self.last_log[1], 1e-9)  # the ETA from recent speed
+        self.last_log = (step, now)
+        eta = format_duration((self.total_timesteps - step) / max(recent_sps, 1e-9)) if step > 0 else "?"
+        print(f"step {step:>9d}/{self.total_timesteps} | SPS {sps:5d} | ETA {eta} | eval success {self.eval_success:.2f} | "
+              f"forward attempt success {fwd_success:.2f} | auxiliary ratio {self.auxiliary_ratio():.2f}", flush=True)
+
+    def flush(self):
+        for f in (self.eval_csv, self.attempts_csv):
+            f.flush()
+            os.fsync(f.fileno())
+
+    def close(self):
+        self.writer.close()
+        self.eval_csv.close()
+        self.attempts_csv.close()
+
+
+def open_csv(path: str, header: str, keep_before: int):
+    """One of the run's csv logs, for appending.  A resumed run keeps the rows whose step is before
+    ``keep_before`` (what the checkpoint had logged) and drops those the killed run wrote after
+    it, so no row is duplicated or missing.  Lines that are not complete rows (a kill may have cut
+    the last one; a foreign line) are dropped too."""
+    rows = []
+    if keep_before and os.path.exists(path):
+        with open(path) as f:
+            lines = f.read().split("\n")[1:-1]  # complete lines only: a kill may have cut the last one
+        for line in lines:
+            first = line.split(",")[0]
+            if line.count(",") == header.count(",") and first.isdigit() and int(first) < keep_before:
+                rows.append(line)
+    write_atomic(path, "\n".join([header] + rows) + "\n")  # a kill while rewriting never loses the rows
+    return open(path, "a")
+
+
+def write_atomic(path: str, text: str) -> None:
+    with open(path + ".tmp", "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(path + ".tmp", path)
+
+
+def format_duration(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
+
+
+# =============================================================================================
+# One process per run; stop signals
+# =============================================================================================
+class RunLock:
+    """An exclusive lock on ``<run_dir>/run.lock`` for the life of the run (the file holds the
+    pid), so that a second process on the same run is refused instead of mixing its logs in."""
+
+    def __init__(self, run_dir: str):
+        self.path = os.path.join(run_dir, "run.lock")
+        try:
+            self.file = open(self.path, "a+")
+        except OSError as err:
+            raise RunError(f"cannot create {self.path}: {err.strerror or err}") from err
+        try:
+            fcntl.flock(self.file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.file.close()
+            raise RunError(f"{run_dir} is in use by process {lock_holder(run_dir) or '?'}: "
+                           "one process per run (wait for it, or choose another --run-name)") from None
+        self.file.seek(0)
+        self.file.truncate()
+        self.file.write(f"{os.getpid()}\n")
+        self.file.flush()
+
+    def release(self):
+        if not self.file.closed:
+            fcntl.flock(self.file, fcntl.LOCK_UN)
+            self.file.close()
+
+
+def lock_holder(run_dir: str) -> Optional[int]:
+    """The pid of the process that holds the run's lock now, or None if nobody does."""
+    path = os.path.join(run_dir, "run.lock")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            text = f.read().strip()
+            return int(text) if text.isdigit() else -1
+        fcntl.flock(f, fcntl.LOCK_UN)
+    return None
+
+
+class StopSignals:
+    """SIGINT, SIGTERM (timeouts, docker stop, schedulers), SIGHUP (a closed terminal or ssh
+    session) and SIGUSR1/SIGUSR2 (schedulers' warnings) end the run after the current step: a
+    checkpoint is written, the model saved and the logs closed, then main exits with 128 + the
+    signal number.  A second SIGINT or SIGTERM stops at once, even inside an evaluation.
+    ``received`` is the first signal's number (None: none yet)."""
+
+    def __init__(self):
+        self.received, self.previous = None, {}
+        names = ("SIGINT", "SIGTERM", "SIGHUP", "SIGUSR1", "SIGUSR2")
+        handled = [getattr(signal, n) for n in names if hasattr(signal, n)]
+        if threading.current_thread() is threading.main_thread():  # signals reach the main thread only
+            self.previous = {sig: signal.signal(sig, self._handle) for sig in handled}
+
+    def _handle(self, signum, frame):
+        if self.received is not None and signum in (signal.SIGINT, signal.SIGTERM):
+            raise KeyboardInterrupt
+        self.received = signum
+
+    def restore(self):
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+    def report(self, step, last_checkpoint, args, run_name):
+        resume = "run the same command to resume)" if args.run_name else f"resume with --run-name {run_name})"
+        print(f"stopped by {signal.Signals(self.received).name} at step {step}: logs closed"
+              + (", model saved" if args.save_model else "")
+              + (f", checkpoint {last_checkpoint} (" + resume if last_checkpoint else ""), flush=True)
+
+
+def save_model(run_dir, args, agents):
+    path = os.path.join(run_dir, f"{args.exp_name}.cleanrl_model")
+    torch.save({m: a.state_dict() for m, a in agents.items()} | {"args": asdict(args)}, path + ".tmp")
+    os.replace(path + ".tmp", path)  # a second signal during the save never tears the model
+    print(f"model saved to {path}", flush=True)
+
+
+# =============================================================================================
+# Checkpoint files: atomic, with a sha256 digest beside each, the last two kept
+# =============================================================================================
+def checkpoint_step(path: str) -> int:
+    return int(os.path.basename(path)[len("checkpoint_"):-len(".pt")])
+
+
+def list_checkpoints(run_dir: str) -> list:
+    """The run's checkpoints, oldest first."""
+    return sorted(glob.glob(os.path.join(run_dir, "checkpoint_*.pt")), key=checkpoint_step)
+
+
+def latest_checkpoint(run_dir: str) -> Optional[str]:
+    found = list_checkpoints(run_dir)
+    return found[-1] if found else None
+
+
+def file_digest(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def verify_checkpoint(path: str) -> Optional[str]:
+    """None if the checkpoint's bytes match the digest written beside it, else what is wrong."""
+    try:
+        with open(path + ".sha256") as f:
+            expected = f.read().strip()
+    except OSError:
+        return "no digest beside it"
+    try:
+        actual = file_digest(path)
+    except OSError as err:
+        return f"unreadable: {err.strerror or err}"
+    return None if actual == expected else "its bytes do not match its sha256 digest"
+
+
+def latest_good_checkpoint(run_dir: str) -> Optional[str]:
+    return next((p for p in reversed(list_checkpoints(run_dir)) if verify_checkpoint(p) is None), None)
+
+
+def write_checkpoint(run_dir: str, step: int, ckpt: dict, keep: int = 2) -> str:
+    """Atomic: written under a temporary name, its digest written beside it, then renamed, so a
+    kill or a full disk during the write leaves the previous checkpoint usable.  Keeps the last
+    ``keep``."""
+    path = os.path.join(run_dir, f"checkpoint_{step:012d}.pt")
+    try:
+        with open(path + ".tmp", "wb") as f:
+            torch.save(ckpt, f)
+            f.flush()
+            os.fsync(f.fileno())  # on disk before the rename, so a crash cannot leave a torn latest file
+        write_atomic(path + ".sha256", file_digest(path + ".tmp") + "\n")
+        os.replace(path + ".tmp", path)
+    except BaseException:
+        for leftover in (path + ".tmp",):
+            if os.path.exists(leftover):
+                os.remove(leftover)
+        raise
+    for stale in glob.glob(os.path.join(run_dir, "checkpoint_*.pt.tmp")):
+        os.remove(stale)
+    for old in list_checkpoints(run_dir)[:-keep]:
+        os.remove(old)
+        if os.path.exists(old + ".sha256"):
+            os.remove(old + ".sha256")
+    return path
+
+
+def load_checkpoint(path: str) -> dict:
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)  # tensors and plain python only
+    return from_plain(ckpt)
+
+
+def to_plain(x):
+    """numpy -> tagged torch tensors and python scalars, so that a checkpoint loads with
+    weights_only=True and every numpy array comes back as one (torch tensors stay tensors)."""
+    if isinstance(x, np.ndarray):
+        return {"__ndarray__": torch.from_numpy(np.ascontiguousarray(x.astype(np.int64) if x.dtype == np.uint32 else x)),
+                "dtype": str(x.dtype)}
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, dict):
+        return {k: to_plain(v) for k, v in x.items()}
+    if isinstance(x, (list, collections.deque)):
+        return [to_plain(v) for v in x]
+    if isinstance(x, tuple):
+        return tuple(to_plain(v) for v in x)
+    return x
+
+
+def from_plain(x):
+    if isinstance(x, dict):
+        if "__ndarray__" in x:
+            return x["__ndarray__"].numpy().astype(x["dtype"], copy=False)
+        return {k: from_plain(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [from_plain(v) for v in x]
+    if isinstance(x, tuple):
+        return tuple(from_plain(v) for v in x)
+    return x
+
+
+# =============================================================================================
+# Run names and resume checks
+# =============================================================================================
+def variant_name(args) -> str:
+    """A short name for the variant a run trains (part of the default run name)."""
+    if args.oracle:
+        return "oracle"
+    if not args.auxiliary:
+        return "naive" if not args.curriculum else "ibc-no-auxiliary"
+    if args.always_auxiliary:
+        return "fbrl" if not args.curriculum else "ibc-always-auxiliary"
+    return "ibc" if args.curriculum else "ibc-no-bidirectional"
+
+
+def default_run_name(args) -> str:
+    """env id, experiment, variant, seed, start time and process id: unique even for two
+    starts in the same second."""
+    name = f"{args.env_id}__{args.exp_name}__{variant_name(args)}__{args.seed}__{int(time.time())}_{os.getpid()}"
+    suffix = 1
+    while os.path.exists(os.path.join(RUNS, name + (f"_{suffix}" if suffix > 1 else ""))):
+        suffix += 1  # a second run of this process within the same second
+    return name + (f"_{suffix}" if suffix > 1 else "")
+
+
+def check_resume(args) -> list:
+    """An existing run directory is resumed only from its own checkpoint, by one process, and
+    with the same flags."""
+    run_dir = os.path.join(RUNS, args.run_name)
+    if not os.path.isdir(run_dir):
+        return [f"{run_dir} exists and is not a directory: choose another --run-name"]
+    holder = lock_holder(run_dir)
+    if holder is not None:
+        return [f"{run_dir} is in use by process {holder}: one process per run"]
+    latest = latest_checkpoint(run_dir)
+    config = os.path.join(run_dir, "run_config.json")
+    if latest is None or not os.path.exists(config):
+        return [f"{run_dir} already exists and holds no checkpoint: choose another --run-name "
+                "(a finished or foreign run is never mixed into)"]
+    try:
+        with open(config) as f:
+            saved = json.load(f)
+        if not isinstance(saved, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, ValueError) as err:
+        return [f"{config} is damaged ({err}): choose another --run-name"]
+    layout = saved.pop("checkpoint_format", 1)
+    if layout != CHECKPOINT_FORMAT:
+        return [f"{run_dir} was checkpointed by another version of this script (checkpoint format {layout}, "
+                f"this one reads {CHECKPOINT_FORMAT}): choose another --run-name"]
+    for key in ("git_commit", "git_dirty"):  # the code that ran; benchmarks/reproduce.py checks it
+        saved.pop(key, None)
+    new = json.loads(json.dumps(asdict(args)))
+    errors = [f"--{k.replace('_', '-')} {new.get(k)} contradicts {saved.get(k)} of the checkpointed run {run_dir}: "
+              "resume with the same flags, or choose another --run-name"
+              for k in sorted(set(saved) | set(new)) if k not in RESUMABLE_CHANGES and saved.get(k) != new.get(k)]
+    total = args.total_timesteps or envs_reset_free.get_task(args.env_id).total_timesteps
+    if total < checkpoint_step(latest):
+        errors.append(f"--total-timesteps {total} is below the checkpoint's step {checkpoint_step(latest)}: "
+                      "a run is never shortened")
+    return errors
+
+
+# =============================================================================================
+# Flag checks shared by both scripts
+# =============================================================================================
+# integer flags that may be zero; every other integer flag must be positive
+MAY_BE_ZERO = {"seed", "checkpoint_frequency", "random_steps", "learning_starts", "her_future_k", "goal_draws"}
+UPPER_BOUNDS = {"num_eval_episodes": 100_000, "critic_hidden_depth": 64, "actor_hidden_depth": 64,
+                "curriculum_value_samples": 10_000}  # network widths, buffer and pool sizes: bounded by memory
+
+
+def available_memory_bytes() -> int:
+    """MemAvailable (free memory plus reclaimable cache) where the system reports it."""
+    try:
+        with open("/proc/meminfo") as f:
+            return next(int(line.split()[1]) * 1024 for line in f if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration, ValueError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return 2**62
+
+
+def check_memory(args, bytes_per_transition: Callable) -> list:
+    """Refuse sizes whose buffers would not fit in memory (they are filled lazily, so numpy would
+    only fail hours in), whose networks would not (weights, Adam's moments and the target
+    critic: about 6 copies), or whose curriculum cost tensor (pool x attempt length x K) would not."""
+    task = envs_reset_free.get_task(args.env_id)
+    agents = 1 if (args.oracle or not args.auxiliary) else 2
+    buffers = agents * args.buffer_size * bytes_per_transition(task)
+    curriculum = 0 if not args.curriculum else 4 * 8 * args.curriculum_pool_size * (task.attempt_length + 1) * (
+        args.num_curriculum_goals + task.observation_dim)
+    width = max(args.critic_hidden_dim, args.actor_hidden_dim)
+    depth = max(args.critic_hidden_depth, args.actor_hidden_depth)
+    # actor, two Q heads, two target heads; 4-byte weights, each with Adam's two moments
+    networks = agents * 5 * 12 * (depth * width * width + width * (task.observation_dim + 2 * task.goal_dim + 64))
+    available = available_memory_bytes()
+    errors = []
+    if buffers > available:
+        errors.append(f"--buffer-size {args.buffer_size} needs {buffers / 2**30:.1f} GiB for {agents} replay buffer(s), "
+                      f"more than the {available / 2**30:.1f} GiB available")
+    if networks > available:
+        errors.append(f"--critic-hidden-dim {args.critic_hidden_dim} / --actor-hidden-dim {args.actor_hidden_dim} need "
+                      f"{networks / 2**30:.1f} GiB of networks, more than the {available / 2**30:.1f} GiB available")
+    if curriculum > available:
+        errors.append(f"--curriculum-pool-size {args.curriculum_pool_size} with --num-curriculum-goals "
+                      f"{args.num_curriculum_goals} needs {curriculum / 2**30:.1f} GiB per curriculum update, "
+                      f"more than the {available / 2**30:.1f} GiB available")
+    return errors
+
+
+def parse_step_counts(argv: list, args_class) -> list:
+    """Accept integer-valued scientific notation for integer flags: --total-timesteps 2e6."""
+    int_flags = {f"--{f.name.replace('_', '-')}" for f in fields(args_class) if f.type in (int, Optional[int], "int")}
+    out, expect = [], False
+    for token in argv:
+        name, eq, value = token.partition("=")
+        if expect or (eq and name in int_flags):
+            text = token if expect else value
+            try:
+                number = float(text)
+                if "e" in text.lower() and number.is_integer():
+                    text = str(int(number))
+            except ValueError:
+                pass
+            token = text if expect else f"{name}={text}"
+        expect = (not eq) and token in int_flags
+        out.append(token)
+    return out
+
+
+def check_args(args, bytes_per_transition: Callable) -> list:
+    """The flag checks both scripts share, one message each: finite numbers, positive sizes with
+    sane upper bounds, plain names, a resumable run directory, memory, and the variant flags."""
+    errors = []
+    for f in fields(args):
+        value = getattr(args, f.name)
+        flag = f"--{f.name.replace('_', '-')}"
+        if isinstance(value, float) and not math.isfinite(value):
+            errors.append(f"{flag} must be finite, got {value}")
+        if isinstance(value, int) and not isinstance(value, bool) and f.name != "total_timesteps":
+            if value < 0 or (value == 0 and f.name not in MAY_BE_ZERO):
+                errors.append(f"{flag} must be {'>= 0' if f.name in MAY_BE_ZERO else 'positive'}, got {value}")
+            elif value > UPPER_BOUNDS.get(f.name, 2**62):
+                errors.append(f"{flag} {value} is above its limit {UPPER_BOUNDS[f.name]}")
+    if not 0 <= args.seed < 2**32:
+        errors.append(f"--seed must be in [0, 2**32 - 1] (numpy's seed range), got {args.seed}")
+    for flag, name in (("--exp-name", args.exp_name), ("--run-name", args.run_name)):
+        if name is not None and (not name or "/" in name or os.sep in name or ".." in name or name.startswith(".")
+                                 or len(name) > MAX_NAME):
+            errors.append(f"{flag} {name[:60]!r} must be a plain name of at most {MAX_NAME} characters: "
+                          "no path separators, no leading '.', no '..'")
+    if not errors and args.run_name and os.path.lexists(os.path.join(RUNS, args.run_name)):
+        errors += check_resume(args)
+    if os.path.exists(RUNS) and not os.path.isdir(RUNS):
+        errors.append(f"{RUNS} exists and is not a directory: the runs are written there")
+    elif os.path.isdir(RUNS) and not os.access(RUNS, os.W_OK | os.X_OK):
+        errors.append(f"{RUNS} is not writable: the runs are written there")
+    if args.total_timesteps is not None and args.total_timesteps <= 0:
+        errors.append(f"--total-timesteps must be positive, got {args.total_timesteps}")
+    total = args.total_timesteps or envs_reset_free.get_task(args.env_id).total_timesteps
+    if total <= args.learning_starts:
+        errors.append(f"--total-timesteps {total} is not above --learning-starts {args.learning_starts}: "
+                      "no gradient step would ever run")
+    if not errors:
+        errors += check_memory(args, bytes_per_transition)
+    if args.batch_size > args.buffer_size:
+        errors.append(f"--batch-size {args.batch_size} is larger than --buffer-size {args.buffer_size}")
+    if not 0.0 < args.gamma < 1.0:
+        errors.append(f"--gamma must be in (0, 1), got {args.gamma}")
+    if not 0.0 < args.critic_target_tau <= 1.0:
+        errors.append(f"--critic-target-tau must be in (0, 1], got {args.critic_target_tau}")
+    for name in ("learning_rate", "lipschitz_l"):
+        if getattr(args, name) <= 0:
+            errors.append(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
+    if args.curriculum_c < 0:
+        errors.append(f"--curriculum-c must be >= 0, got {args.curriculum_c}")
+    if args.curriculum and args.num_curriculum_goals > args.curriculum_pool_size:
+        errors.append(f"--num-curriculum-goals {args.num_curriculum_goals} exceeds --curriculum-pool-size "
+                      f"{args.curriculum_pool_size}: the matching needs at least K candidate trajectories")
+    if args.always_auxiliary and not args.auxiliary:
+        errors.append("--always-auxiliary contradicts --no-auxiliary")
+    return errors
+
+
+# =============================================================================================
+# The entry point
+# =============================================================================================
+def main(args_class, train: Callable, check_script_args: Callable, argv=None):
+    """Parse the flags, refuse bad ones with one line each (exit 2), train, and exit with 3 on
+    divergence, 1 on a run that cannot go on, 128 + the signal number when a signal stopped it."""
+    import tyro
+
+    args = tyro.cli(args_class, args=parse_step_counts(sys.argv[1:] if argv is None else list(argv), args_class))
+    try:
+        envs_reset_free.get_task(args.env_id)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    errors = check_script_args(args)
+    if args.track:
+        try:
+            import wandb  # noqa: F401
+        except ImportError:
+            errors.append("--track needs wandb: pip install wandb")
+    if errors:
+        for e in errors:
+            print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+    try:
+        run = train(args)
+    except Diverged as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(3)
+    except RunError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        print("error: stopped at once by a second signal; the run resumes from its last checkpoint", file=sys.stderr)
+        sys.exit(130)
+    if run["stopped_by"]:
+        sys.exit(128 + run["stopped_by"])
+    return run

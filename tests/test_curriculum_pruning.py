@@ -7,6 +7,7 @@ import pytest
 import envs_reset_free
 import ibc_c_learning
 import ibc_sac_continuous
+import run_bookkeeping
 
 
 def deterministic_value_fn(task, calls):
@@ -112,7 +113,7 @@ def test_a_non_finite_value_is_never_hidden():
     states[:, :, 0] = [[0, 1, 2], [3, 4, 5]]
     mask = np.ones((2, 3), dtype=bool)
     dist = np.ones((2, 3, 1))
-    with pytest.raises(ibc_sac_continuous.Diverged):
+    with pytest.raises(run_bookkeeping.Diverged):
         ibc_sac_continuous.pool_values(task, states, mask, lambda s0, st, m: np.full(m.sum(), np.nan), dist,
                                        np.zeros((2, 1)), 0.1, -100.0)
 

@@ -14,6 +14,7 @@ import pytest
 import envs_reset_free
 import ibc_c_learning
 import ibc_sac_continuous
+import run_bookkeeping
 from helpers import ROOT, TINY, read_attempts, read_events, run_script
 
 SCRIPTS = ["ibc_sac_continuous.py", "ibc_c_learning.py"]
@@ -141,11 +142,12 @@ def test_bad_flag_on_the_command_line_is_one_line_and_exit_2(tmp_path, script):
 
 @pytest.mark.parametrize("module", [ibc_sac_continuous, ibc_c_learning])
 def test_step_counts_accept_integer_scientific_notation(module):
-    assert module.parse_step_counts(["--total-timesteps", "2e6", "--seed", "3"]) == ["--total-timesteps", "2000000",
-                                                                                     "--seed", "3"]
-    assert module.parse_step_counts(["--buffer-size=1e5", "--learning-rate", "3e-4"]) == ["--buffer-size=100000",
-                                                                                        "--learning-rate", "3e-4"]
-    assert module.parse_step_counts(["--total-timesteps", "2.5e0"]) == ["--total-timesteps", "2.5e0"]  # tyro refuses
+    def parse(argv):
+        return run_bookkeeping.parse_step_counts(argv, module.Args)
+
+    assert parse(["--total-timesteps", "2e6", "--seed", "3"]) == ["--total-timesteps", "2000000", "--seed", "3"]
+    assert parse(["--buffer-size=1e5", "--learning-rate", "3e-4"]) == ["--buffer-size=100000", "--learning-rate", "3e-4"]
+    assert parse(["--total-timesteps", "2.5e0"]) == ["--total-timesteps", "2.5e0"]  # tyro refuses
 
 
 def test_adroit_notice_is_silenced(tmp_path):
@@ -159,14 +161,14 @@ def test_adroit_notice_is_silenced(tmp_path):
 @pytest.mark.parametrize("module", [ibc_sac_continuous, ibc_c_learning])
 def test_default_run_names_name_the_variant_and_never_collide(module):
     args = module.Args(env_id="PointUMaze", seed=1)
-    names = {module.default_run_name(module.Args(env_id="PointUMaze", curriculum=c, auxiliary=a))
+    names = {run_bookkeeping.default_run_name(module.Args(env_id="PointUMaze", curriculum=c, auxiliary=a))
              for c in (True, False) for a in (True, False)}
     assert len(names) == 4
-    assert "__naive__" in module.default_run_name(module.Args(env_id="PointUMaze", curriculum=False, auxiliary=False))
-    assert "__fbrl__" in module.default_run_name(module.Args(env_id="PointUMaze", curriculum=False,
+    assert "__naive__" in run_bookkeeping.default_run_name(module.Args(env_id="PointUMaze", curriculum=False, auxiliary=False))
+    assert "__fbrl__" in run_bookkeeping.default_run_name(module.Args(env_id="PointUMaze", curriculum=False,
                                                              always_auxiliary=True))
-    assert "__oracle__" in module.default_run_name(module.Args(env_id="PointUMaze", oracle=True, curriculum=False))
-    assert str(os.getpid()) in module.default_run_name(args)  # two processes in one second differ
+    assert "__oracle__" in run_bookkeeping.default_run_name(module.Args(env_id="PointUMaze", oracle=True, curriculum=False))
+    assert str(os.getpid()) in run_bookkeeping.default_run_name(args)  # two processes in one second differ
 
 
 @pytest.mark.parametrize("script", SCRIPTS)

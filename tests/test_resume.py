@@ -15,6 +15,7 @@ import torch
 
 import ibc_c_learning
 import ibc_sac_continuous
+import run_bookkeeping
 from helpers import ROOT, TINY, read_attempts, read_events, read_scalars
 
 TINY_KW = dict(critic_hidden_dim=32, actor_hidden_dim=32, batch_size=32, curriculum_pool_size=20,
@@ -105,13 +106,13 @@ def test_resume_is_bit_identical(tmp_path, monkeypatch, module, env_id, mode):
     ckpts = sorted(os.listdir("runs/split"))
     assert f"checkpoint_{stop:012d}.pt" in ckpts
     train(module, "split", TOTAL, **kw)
-    a = module.load_checkpoint(f"runs/straight/checkpoint_{TOTAL:012d}.pt")
-    b = module.load_checkpoint(f"runs/split/checkpoint_{TOTAL:012d}.pt")
+    a = run_bookkeeping.load_checkpoint(f"runs/straight/checkpoint_{TOTAL:012d}.pt")
+    b = run_bookkeeping.load_checkpoint(f"runs/split/checkpoint_{TOTAL:012d}.pt")
     assert_same_checkpoint(a, b)
     assert eval_rows("runs/straight") == eval_rows("runs/split")
     assert scalars("runs/straight") == scalars("runs/split")
     assert read_attempts("runs/straight") == read_attempts("runs/split")
-    assert len(os.listdir("runs/split")) - len([f for f in os.listdir("runs/split") if not f.startswith("checkpoint")]) == 2
+    assert len([f for f in os.listdir("runs/split") if f.startswith("checkpoint") and f.endswith(".pt")]) == 2
 
 
 def test_contradicting_flags_are_refused_and_a_run_may_be_extended(tmp_path, monkeypatch):
@@ -129,12 +130,12 @@ def test_contradicting_flags_are_refused_and_a_run_may_be_extended(tmp_path, mon
 def test_checkpoints_load_with_weights_only_and_a_torn_write_leaves_the_last_one(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     train(ibc_sac_continuous, "w", 300, env_id="PointUMaze", checkpoint_frequency=100)
-    names = sorted(f for f in os.listdir("runs/w") if f.startswith("checkpoint"))
+    names = sorted(f for f in os.listdir("runs/w") if f.startswith("checkpoint") and f.endswith(".pt"))
     assert names == ["checkpoint_000000000200.pt", "checkpoint_000000000300.pt"]  # the last two
     torch.load("runs/w/" + names[-1], weights_only=True)
     with open("runs/w/checkpoint_000000000400.pt.tmp", "wb") as f:  # a write killed half-way
         f.write(b"\x00" * 100)
-    assert ibc_sac_continuous.latest_checkpoint("runs/w").endswith(names[-1])
+    assert run_bookkeeping.latest_checkpoint("runs/w").endswith(names[-1])
 
 
 @pytest.mark.slow
@@ -145,7 +146,7 @@ def test_a_scheduler_signal_checkpoints_and_the_same_command_resumes(tmp_path, s
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + sig, err[-2000:]
     assert "run the same command to resume" in out
-    (ckpt,) = [f for f in os.listdir(tmp_path / "runs" / "job") if f.startswith("checkpoint")]
+    (ckpt,) = [f for f in os.listdir(tmp_path / "runs" / "job") if f.startswith("checkpoint") and f.endswith(".pt")]
     step = int(ckpt[len("checkpoint_"):-3])
     res = subprocess.run(cmd + ["--total-timesteps", str(step + 200)], cwd=tmp_path, env=env,
                          capture_output=True, text=True, timeout=300)
@@ -164,7 +165,7 @@ def test_a_resumed_csv_keeps_only_complete_rows_before_the_checkpoint(tmp_path):
     header = "step,mode,succeeded,length"
     with open(path, "w") as f:
         f.write(header + "\n10,forward,1,10\n30,auxiliary,0,20\n35,forward,1,5\n4")
-    with ibc_sac_continuous.open_csv(path, header, 31) as f:
+    with run_bookkeeping.open_csv(path, header, 31) as f:
         f.write("36,forward,0,6\n")
     assert open(path).read() == header + "\n10,forward,1,10\n30,auxiliary,0,20\n36,forward,0,6\n"
 
@@ -176,7 +177,7 @@ def test_a_run_checkpointed_by_another_checkpoint_format_is_refused(tmp_path, mo
     del config["checkpoint_format"]  # what a run started before the format was recorded holds
     json.dump(config, open("runs/old/run_config.json", "w"))
     args = ibc_sac_continuous.Args(run_name="old", env_id="PointUMaze", total_timesteps=400, **TINY_KW)
-    (err,) = ibc_sac_continuous.check_resume(args)
+    (err,) = run_bookkeeping.check_resume(args)
     assert "checkpoint format 1" in err and "choose another --run-name" in err
 
 
@@ -188,10 +189,10 @@ def test_a_killed_run_resumes_with_every_attempt_row_up_to_its_checkpoint(tmp_pa
     proc.kill()
     proc.communicate(timeout=60)
     run_dir = tmp_path / "runs" / "job"
-    step = ibc_sac_continuous.checkpoint_step(ibc_sac_continuous.latest_checkpoint(str(run_dir)))
+    step = run_bookkeeping.checkpoint_step(run_bookkeeping.latest_checkpoint(str(run_dir)))
     assert step >= 300
-    ckpt = ibc_sac_continuous.load_checkpoint(ibc_sac_continuous.latest_checkpoint(str(run_dir)))
-    counted = len(ckpt["plain"]["loop"]["log"]["recent_modes"])  # attempts the checkpoint knows of
+    ckpt = run_bookkeeping.load_checkpoint(run_bookkeeping.latest_checkpoint(str(run_dir)))
+    counted = len(ckpt["run"]["log"]["recent_modes"])  # attempts the checkpoint knows of
     with open(run_dir / "attempts.csv") as f:
         on_disk = [line for line in f.read().split("\n")[1:] if line.count(",") == 3 and int(line.split(",")[0]) <= step]
     assert len(on_disk) == counted, "rows the checkpoint counts are missing from attempts.csv"

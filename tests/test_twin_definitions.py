@@ -3,17 +3,14 @@ stands alone).  This test keeps the twins identical, so a fix to one cannot sile
 other."""
 
 import ast
+import difflib
 import os
 
 from helpers import ROOT
 
 TWINS = ["TrajectoryPool", "goal_distances", "initial_state_distances", "pool_values", "value_bias_scale", "curriculum_cost",
          "match_curriculum", "BidirectionalCurriculum", "target_pairs", "TaskGoals", "draw_goal",
-         "goals_image", "next_mode", "Diverged", "check_finite", "mlp", "EnsembleLinear", "available_memory_bytes",
-         "check_memory", "parse_step_counts", "checkpoint_step", "list_checkpoints", "latest_checkpoint",
-         "write_checkpoint", "load_checkpoint", "to_plain", "from_plain", "open_csv", "check_resume", "RunLog",
-         "StopSignals", "save_model", "make_checkpoint", "restore_checkpoint",
-         "variant_name", "default_run_name", "format_duration", "main"]
+         "goals_image", "next_mode", "mlp", "EnsembleLinear", "main"]
 
 
 def definitions(script):
@@ -27,6 +24,65 @@ def definitions(script):
 
 def test_shared_definitions_are_identical_in_both_scripts():
     sac, c = definitions("ibc_sac_continuous.py"), definitions("ibc_c_learning.py")
-    for name in TWINS + ["RESUMABLE_CHANGES", "CHECKPOINT_FORMAT"]:
+    for name in TWINS:
         assert name in sac and name in c, name
         assert sac[name] == c[name], f"{name} differs between ibc_sac_continuous.py and ibc_c_learning.py"
+
+
+def train_lines(script):
+    """The non-blank lines of a script's train(), stripped of their indentation."""
+    return [line.strip() for line in definitions(script)["train"].splitlines() if line.strip()]
+
+
+# Where the two training loops differ, and only there: the agents and their buffers (C-learning
+# stores no reward and relabels with next states, so no compute_reward and no HER), the
+# classifier's goal space (``view``: full states or the task's goals), and the normalised
+# distance that C-learning's evaluation reports too.  A change to one loop that is not made to
+# the other fails here; if it is meant, add its lines below.
+SAC_ONLY_TRAIN_LINES = [
+    'in_dim = task.observation_dim + 2 * task.goal_dim',
+    '# ---- Algorithm 1, line 1 (input): the two agents, each with its own HER buffer -------------',
+    'agents = {m: SACAgent(in_dim, act_dim, args, device) for m in modes}',
+    'buffers = {m: HERReplayBuffer(args.buffer_size, task.observation_dim, task.goal_dim, act_dim,',
+    'lambda ag, g, m=m: env.compute_reward(ag, g, {"mode": m}), args.her_future_k, rng)',
+    'for m in modes}',
+    'value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma)',
+    "# ends, so that HER can relabel them with the attempt's later states.",
+    'success, ret, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes, args.capture_video)',
+    'run.evaluation(global_step, {"success_rate": success, "return": ret,',
+    'action = agent.act(agent_input(obs), deterministic=False)',
+    "next_obs, reward, terminated, truncated, info = env.step(action)  # line 7: s', r",
+    'for key, value in (("obs", obs["observation"]), ("ag", obs["achieved_goal"]), ("goal", obs["desired_goal"]),',
+    '("next_ag", next_obs["achieved_goal"])):',
+    '*(np.asarray(attempt[k]) for k in ("obs", "ag", "goal", "action", "next_obs", "next_ag")))',
+]
+C_LEARNING_ONLY_TRAIN_LINES = [
+    'goal_dim = task.observation_dim if args.goal_space == "state" else task.goal_dim  # the classifier\'s goals',
+    'in_dim = task.observation_dim + goal_dim',
+    '# ---- Algorithm 1, line 1 (input): the two agents, each with its own replay buffer (no rewards stored)',
+    'agents = {m: CLearningAgent(in_dim, act_dim, args, device) for m in modes}',
+    'buffers = {m: CLearningReplayBuffer(args.buffer_size, task.observation_dim, goal_dim, act_dim,',
+    'args.relabel_next_prob, rng) for m in modes}',
+    'view = goal_space_view(task, args.goal_space, init_obs[0])',
+    'value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma,',
+    '(lambda states: states) if args.goal_space == "state" else task.phi_f_of)',
+    "# ends.  C-learning's relabelling needs only s', so the second one only keeps this loop",
+    "# the same as ibc_sac_continuous.py's, where HER relabels with the attempt's later states.",
+    'success, ret, distance, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes,',
+    'args.capture_video, view)',
+    'run.evaluation(global_step, {"success_rate": success, "return": ret, "normalized_distance": distance,',
+    'seen = view(obs, mode)',
+    'action = agent.act(agent_input(seen), deterministic=False)',
+    'next_obs, _reward, terminated, truncated, info = env.step(action)  # line 7; the reward is never used',
+    'for key, value in (("obs", obs["observation"]), ("ag", seen["achieved_goal"]),',
+    '("next_ag", view(next_obs, mode)["achieved_goal"])):',
+    '# success thresholds enter only here (the switching rule) and in reporting',
+    '*(np.asarray(attempt[k]) for k in ("obs", "ag", "action", "next_obs", "next_ag")))',
+]
+
+
+def test_the_two_training_loops_differ_only_where_their_agents_do():
+    sac, c = train_lines("ibc_sac_continuous.py"), train_lines("ibc_c_learning.py")
+    diff = list(difflib.ndiff(sac, c))
+    assert [line[2:] for line in diff if line.startswith("- ")] == SAC_ONLY_TRAIN_LINES
+    assert [line[2:] for line in diff if line.startswith("+ ")] == C_LEARNING_ONLY_TRAIN_LINES

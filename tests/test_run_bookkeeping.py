@@ -1,0 +1,224 @@
+"""run_bookkeeping.py: one process per run, checked checkpoints with a fallback, signals, I/O
+failures as one line, and the tensorboard points around a resume."""
+
+import os
+import resource
+import signal
+import subprocess
+import sys
+
+import pytest
+
+import ibc_c_learning
+import ibc_sac_continuous
+import run_bookkeeping
+from helpers import ROOT, TINY, read_scalars
+
+TINY_KW = dict(critic_hidden_dim=32, actor_hidden_dim=32, batch_size=32, curriculum_pool_size=20,
+               num_curriculum_goals=5, curriculum_update_frequency=2, eval_frequency=100, num_eval_episodes=2,
+               learning_starts=100, random_steps=50, log_frequency=100, env_id="PointUMaze")
+TIMING_TAGS = {"charts/SPS", "curriculum/update_seconds"}
+
+
+def train(name, total, module=ibc_sac_continuous, **kw):
+    args = module.Args(run_name=name, total_timesteps=total, **(TINY_KW | {"checkpoint_frequency": 100} | kw))
+    return module.train(args)
+
+
+def checkpoints(run_dir):
+    return [os.path.basename(p) for p in run_bookkeeping.list_checkpoints(run_dir)]
+
+
+def main_error(module, argv, capsys):
+    """The exit code and the error: lines of an in-process main()."""
+    with pytest.raises(SystemExit) as exit_info:
+        module.main(argv)
+    err = capsys.readouterr().err
+    return exit_info.value.code, [line for line in err.splitlines() if line.startswith("error:")], err
+
+
+# ---------------------------------------------------------------------------------------------
+# one process per run
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("module", [ibc_sac_continuous, ibc_c_learning])
+def test_a_second_process_on_a_running_run_is_refused_naming_the_holder(tmp_path, monkeypatch, capsys, module):
+    monkeypatch.chdir(tmp_path)
+    os.makedirs("runs/busy")
+    holder = subprocess.Popen([sys.executable, "-c", "import fcntl, sys, time\n"
+                               "f = open('runs/busy/run.lock', 'a+'); fcntl.flock(f, fcntl.LOCK_EX)\n"
+                               "f.write('4242\\n'); f.flush(); print('locked', flush=True); time.sleep(60)"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        code, errors, err = main_error(module, ["--run-name", "busy", "--env-id", "PointUMaze"], capsys)
+        assert code == 2 and len(errors) == 1 and "in use by process 4242" in errors[0], err
+        assert sorted(os.listdir("runs/busy")) == ["run.lock"]  # nothing written into the live run
+    finally:
+        holder.kill()
+        holder.wait()
+    assert run_bookkeeping.lock_holder("runs/busy") is None  # a dead holder holds nothing
+
+
+def test_the_lock_is_held_while_training_and_released_after(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    seen = []
+    original = run_bookkeeping.Run.steps
+
+    def spy(self):
+        for step in original(self):
+            if step == 150:
+                seen.append(run_bookkeeping.lock_holder(self.dir))
+            yield step
+
+    monkeypatch.setattr(run_bookkeeping.Run, "steps", spy)
+    train("held", 200)
+    assert seen == [os.getpid()]
+    assert run_bookkeeping.lock_holder("runs/held") is None
+
+
+# ---------------------------------------------------------------------------------------------
+# checked checkpoints
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("damage", ["flip", "truncate", "zeros", "no digest"])
+def test_a_damaged_latest_checkpoint_is_named_and_the_one_before_it_resumes(tmp_path, monkeypatch, capsys, damage):
+    monkeypatch.chdir(tmp_path)
+    train("d", 300)
+    assert checkpoints("runs/d") == ["checkpoint_000000000200.pt", "checkpoint_000000000300.pt"]
+    latest = "runs/d/checkpoint_000000000300.pt"
+    data = bytearray(open(latest, "rb").read())
+    if damage == "flip":
+        data[len(data) // 2] ^= 0xFF  # one byte: torch.load alone would not notice in tensor data
+    elif damage == "truncate":
+        data = data[: len(data) // 3]
+    elif damage == "zeros":
+        data = bytearray(len(data))
+    if damage == "no digest":
+        os.remove(latest + ".sha256")
+    else:
+        open(latest, "wb").write(bytes(data))
+    assert run_bookkeeping.verify_checkpoint(latest) is not None
+    assert run_bookkeeping.latest_good_checkpoint("runs/d").endswith("checkpoint_000000000200.pt")
+    capsys.readouterr()
+    train("d", 400)
+    out, err = capsys.readouterr()
+    assert "resuming runs/d from step 200 (checkpoint_000000000200.pt)" in out
+    warnings = [line for line in err.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 1 and "checkpoint_000000000300.pt is damaged" in warnings[0], err
+    assert os.path.exists(latest + ".damaged")
+    steps = [int(line.split(",")[0]) for line in open("runs/d/eval.csv").read().splitlines()[1:]]
+    assert steps == [0, 100, 200, 300, 400]
+
+
+def test_no_good_checkpoint_is_one_error_line_and_the_logs_stay_as_they_were(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    train("bad", 200)
+    for path in run_bookkeeping.list_checkpoints("runs/bad"):
+        open(path, "wb").write(b"\0" * 100)
+    before = {f: open(f"runs/bad/{f}").read() for f in ("eval.csv", "attempts.csv")}
+    args = ["--run-name", "bad", "--total-timesteps", "300", "--checkpoint-frequency", "100"] + [
+        f"--{k.replace('_', '-')}={v}" for k, v in TINY_KW.items()]
+    code, errors, err = main_error(ibc_sac_continuous, args, capsys)
+    assert code == 1 and len(errors) == 1 and "no checkpoint of runs/bad verifies" in errors[0], err
+    assert "Traceback" not in err
+    assert {f: open(f"runs/bad/{f}").read() for f in ("eval.csv", "attempts.csv")} == before
+
+
+def test_checkpoint_writes_leave_no_temporary_and_keep_digests_of_the_kept_ones_only(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    train("k", 400)
+    files = sorted(f for f in os.listdir("runs/k") if f.startswith("checkpoint"))
+    assert files == ["checkpoint_000000000300.pt", "checkpoint_000000000300.pt.sha256",
+                     "checkpoint_000000000400.pt", "checkpoint_000000000400.pt.sha256"]
+
+
+@pytest.mark.slow
+def test_a_file_size_limit_is_one_error_line_and_the_last_good_checkpoint_stays_good(tmp_path):
+    """ulimit -f: a checkpoint cannot be written; the run says so in one line and exits non-zero."""
+    flags = TINY + ["--env-id", "PointUMaze", "--run-name", "f", "--checkpoint-frequency", "100"]
+    env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=ROOT)
+    cmd = [sys.executable, os.path.join(ROOT, "ibc_sac_continuous.py")] + flags
+    subprocess.run(cmd + ["--total-timesteps", "200"], cwd=tmp_path, env=env, capture_output=True, check=True,
+                   timeout=300)
+    limit = os.path.getsize(tmp_path / "runs/f/checkpoint_000000000200.pt") + 2_000  # a later one, with more replay, does not fit
+    cmd += ["--total-timesteps", "400"]
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    res = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+                         preexec_fn=small_files)
+    errors = [line for line in res.stderr.splitlines() if line.startswith("error:")]
+    assert res.returncode == 1 and len(errors) == 1, res.stderr[-3000:]
+    assert "cannot write a checkpoint" in errors[0] and "Traceback" not in res.stderr
+    good = run_bookkeeping.latest_good_checkpoint(str(tmp_path / "runs/f"))
+    assert good is not None and run_bookkeeping.verify_checkpoint(good) is None
+    assert not [f for f in os.listdir(tmp_path / "runs/f") if f.endswith(".tmp")]
+
+
+# ---------------------------------------------------------------------------------------------
+# tensorboard around a resume
+# ---------------------------------------------------------------------------------------------
+def test_a_resume_at_a_logging_step_keeps_that_steps_tensorboard_points(tmp_path, monkeypatch):
+    """The checkpoint step is a multiple of --log-frequency: the resumed run's events purge
+    that step, so it must log it again (before, charts/* and losses/* lost that point)."""
+    monkeypatch.chdir(tmp_path)
+    train("straight", 400, checkpoint_frequency=10**6)
+    train("split", 200, checkpoint_frequency=10**6)
+    train("split", 400, checkpoint_frequency=10**6)
+    a, b = read_scalars("runs/straight"), read_scalars("runs/split")
+    assert a.keys() == b.keys()
+    for tag in a:
+        if tag not in TIMING_TAGS:
+            assert a[tag] == b[tag], tag
+    assert [s for s, _ in b["charts/forward_attempt_success"]] == [100, 200, 300, 400]
+
+
+# ---------------------------------------------------------------------------------------------
+# signals
+# ---------------------------------------------------------------------------------------------
+def test_stop_signals_cover_a_closed_terminal():
+    stop = run_bookkeeping.StopSignals()
+    try:
+        os.kill(os.getpid(), signal.SIGHUP)
+        assert stop.received == signal.SIGHUP
+        with pytest.raises(KeyboardInterrupt):  # a second signal stops at once, even mid-evaluation
+            os.kill(os.getpid(), signal.SIGTERM)
+    finally:
+        stop.restore()
+
+
+# ---------------------------------------------------------------------------------------------
+# flags that would fail later
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("extra, message", [
+    (["--num-eval-episodes", str(2**63 - 1)], "--num-eval-episodes 9223372036854775807 is above its limit"),
+    (["--critic-hidden-dim", "10000000"], "GiB of networks"),
+    (["--run-name", "x" * 300], "at most 200 characters"),
+    (["--run-name", "."], "must be a plain name"),
+])
+def test_sizes_and_names_that_would_fail_later_are_refused_up_front(tmp_path, monkeypatch, capsys, extra, message):
+    monkeypatch.chdir(tmp_path)
+    code, errors, err = main_error(ibc_sac_continuous, ["--env-id", "FetchReach"] + extra, capsys)
+    assert code == 2 and any(message in e for e in errors), err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_runs_that_is_a_file_or_a_damaged_config_is_one_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    open("runs", "w").write("not a directory")
+    code, errors, _ = main_error(ibc_sac_continuous, ["--env-id", "FetchReach"], capsys)
+    assert code == 2 and errors == ["error: runs exists and is not a directory: the runs are written there"]
+    os.remove("runs")
+    train("cfg", 100)
+    open("runs/cfg/run_config.json", "w").write("{not json")
+    code, errors, _ = main_error(ibc_sac_continuous, ["--run-name", "cfg", "--env-id", "PointUMaze"], capsys)
+    assert code == 2 and len(errors) == 1 and "run_config.json is damaged" in errors[0]
+
+
+def test_a_garbage_csv_line_is_dropped_on_resume(tmp_path):
+    path = str(tmp_path / "eval.csv")
+    header = "step,wall_seconds,success_rate"
+    open(path, "w").write(header + "\n0,1.0,0\nsome,garbage,here\n100,2.0,0.5\n")
+    with run_bookkeeping.open_csv(path, header, 200):
+        pass
+    assert open(path).read() == header + "\n0,1.0,0\n100,2.0,0.5\n"
