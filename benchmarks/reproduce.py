@@ -10,6 +10,16 @@ Every run has a fixed name, ``<env>__<variant>__<scale>__s<seed>`` (plus a short
 ``<runs-dir>/_logs/<run-name>.log``; a failed run is reported with the tail of its log and the
 others keep going.
 
+A run's directory is never deleted wholesale.  A training process holds an exclusive lock on
+``<run-dir>/run.lock`` for its whole life (and writes its pid there), so a run that is alive is
+refused, not started a second time.  A directory without a checkpoint (a run stopped before its
+first one) is cleared only when it holds nothing but the files the scripts write before that
+first checkpoint; anything else in it is refused, so no result of another kind is ever lost.
+
+SIGINT (Ctrl-C), SIGTERM and SIGHUP reach the running runs (SIGHUP as SIGTERM): they checkpoint
+and exit, no new run starts, and the same command resumes them.  A second signal reaches the runs
+as their second one (a second Ctrl-C stops them at once, without waiting for a checkpoint).
+
 ``--scale paper`` is the paper's Table 2 with the task budgets (1e6-2e6 steps; a GPU's work).
 ``--scale cpu`` is a reduced setting for a 2-core CPU: 2x256 MLPs for actor and critic, batch
 256, the task table's ``cpu_total_timesteps`` (PointUMaze 1e5 steps) and an evaluation every 5000
@@ -19,28 +29,31 @@ Executors: ``local`` (a pool of ``--workers`` processes; with GPUs visible, they
 round-robin through CUDA_VISIBLE_DEVICES) and ``slurm`` (through submitit, an optional
 dependency: ``pip install submitit``; one array job, requeued on preemption or time-out).
 
-``--plot`` reads the runs' ``eval.csv`` files and writes ``<figures-dir>/<figure>.png`` (success
+``--plot`` reads the runs' ``eval.csv`` files (or, with ``--from DIR``, the files
+``DIR/<run-name>.csv`` kept with the figures) and writes ``<figures-dir>/<figure>.png`` (success
 rate against env steps, mean over seeds with a 95 % bootstrap band, one panel per env) and
-``<figures-dir>/<figure>.md`` (mean and 95 % CI at fixed fractions of the budget).
+``<figures-dir>/<figure>.md`` (mean and 95 % CI at fixed fractions of the budget).  The 'earl'
+figure also draws the success rates other groups published on its two tasks, and its table gives
+the mean and range over seeds at 250k, 500k and 1M steps, then the published values.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
+import fcntl
 import glob
 import hashlib
 import json
 import os
 import shlex
-import shutil
+import signal
 import subprocess
 import sys
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Literal, Optional
+from fnmatch import fnmatch
+from typing import Annotated, Literal, Optional
 
 import numpy as np
 import tyro
@@ -71,13 +84,48 @@ PRESETS = {
     "ablation": (["ibc", "ibc-no-bidirectional", "naive", "fbrl", "oracle"], list(envs_reset_free.ENV_IDS)),
     "reward-free": (["c-learning", "c-learning-curriculum"], list(envs_reset_free.ENV_IDS)),
     "auxiliary-ratio": (["ibc"], list(envs_reset_free.ENV_IDS)),
-    # not a figure of the paper: the two tasks where other groups published numbers (EARL's)
+    # not a figure of the paper: the two tasks where other groups published numbers (PUBLISHED below)
     "earl": (["ibc", "naive"], ["SawyerDoor", "TabletopManipulation"]),
 }
-# exit codes of a run stopped by a signal (it checkpointed and resumes): SIGINT, SIGUSR1, SIGUSR2, SIGTERM
-INTERRUPTED = {130, 138, 140, 143}
+# exit codes of a run stopped by a signal (it checkpointed and resumes): SIGHUP, SIGINT, SIGUSR1, SIGUSR2, SIGTERM
+INTERRUPTED = {129, 130, 138, 140, 143}
 CPU_FLAGS = ["--critic-hidden-dim", "256", "--critic-hidden-depth", "2", "--actor-hidden-dim", "256",
              "--actor-hidden-depth", "2", "--batch-size", "256", "--eval-frequency", "5000"]
+# Flags of the scripts that the sweep sets itself, so --extra-flags may not: the sweep option to
+# use instead.  A second value would either be ignored or silently change what a run's name says.
+SWEEP_FLAGS = {
+    "seed": "--seeds", "env-id": "--env-ids", "total-timesteps": "--total-timesteps",
+    "run-name": "--runs-dir (the sweep names every run itself; another --runs-dir keeps two sweeps apart)",
+    **{flag: "--variants" for name in ("curriculum", "auxiliary", "always-auxiliary", "oracle")
+       for flag in (name, f"no-{name}")},
+}
+# What the scripts write into a run's directory before its first checkpoint (the csv logs, the
+# flags, tensorboard's events, the lock of the live process, and the temporary names they write
+# under before renaming).  A directory with no checkpoint and nothing else holds nothing to resume.
+BEFORE_FIRST_CHECKPOINT = ("eval.csv", "attempts.csv", "eval.csv.tmp", "attempts.csv.tmp", "run_config.json",
+                           "run.lock", "events.out.tfevents.*", "checkpoint_*.pt.tmp")
+# Deployed-policy success rates that other groups published on the two EARL tasks, means over 5
+# seeds, from the EARL benchmark's released evaluation numbers and RISC's released data.  Each
+# entry is (low, high): where the two sources' means differ, the range between them.  Those
+# baselines used their own network sizes and settings, not this project's, so the marks place our
+# curves among published ones; they are not a comparison at equal settings.
+# task -> [(method, sources, {env steps: (low, high)})]
+PUBLISHED = {
+    "SawyerDoor": [
+        ("naive reset-free SAC", "EARL, RISC", {1_000_000: (0.08, 0.22), 2_000_000: (0.24, 0.26)}),
+        ("FBRL, forward-backward", "EARL, RISC", {1_000_000: (0.10, 0.12), 2_000_000: (0.64, 0.92)}),
+        ("episodic SAC with resets", "EARL, RISC", {1_000_000: (0.94, 1.00), 2_000_000: (1.00, 1.00)}),
+        ("RISC, demo-free state of the art", "RISC", {1_000_000: (0.98, 0.98), 2_000_000: (0.98, 0.98)}),
+    ],
+    "TabletopManipulation": [
+        ("naive reset-free SAC", "EARL, RISC", {1_000_000: (0.47, 0.58), 2_000_000: (0.46, 0.53)}),
+        ("FBRL, forward-backward", "EARL, RISC", {1_000_000: (0.55, 0.68), 2_000_000: (0.79, 0.94)}),
+        ("episodic SAC with resets", "EARL, RISC", {1_000_000: (0.78, 0.82), 2_000_000: (0.70, 0.80)}),
+        ("RISC, demo-free state of the art", "RISC", {1_000_000: (0.99, 0.99), 2_000_000: (0.95, 0.95)}),
+    ],
+}
+PUBLISHED_SOURCES = "EARL = EARL benchmark (released numbers)\nRISC = RISC (released data)"
+EARL_MARKS = (250_000, 500_000, 1_000_000)  # the steps of the 'earl' table
 
 
 @dataclass
@@ -95,7 +143,7 @@ class Args:
     total_timesteps: Optional[int] = None
     """override the budget of every run"""
     extra_flags: str = ""
-    """flags passed through to every run, as one string, e.g. "--bf16 --num-eval-episodes 10" """
+    """flags passed through to every run, as one string, e.g. "--bf16 --num-eval-episodes 10" (not the flags the sweep sets: seed, env id, run name, budget, variant)"""
     executor: Literal["local", "slurm"] = "local"
     """'local': a pool of --workers processes here; 'slurm': one submitit array job"""
     workers: int = 1
@@ -113,6 +161,8 @@ class Args:
     """print the commands and exit"""
     plot: bool = False
     """plot the runs that exist (no training)"""
+    from_dir: Annotated[Optional[str], tyro.conf.arg(name="from", metavar="DIR")] = None
+    """--plot: read DIR/<run-name>.csv (the eval files kept with the figures, e.g. figures/ablation_eval) instead of <runs-dir>/<run-name>/eval.csv"""
     timeout_min: int = 24 * 60
     """slurm: time limit of one task, minutes"""
     partition: Optional[str] = None
@@ -133,6 +183,17 @@ class Run:
     total_timesteps: int
 
 
+def check_extra_flags(extra: list[str]) -> None:
+    """Refuse the flags the sweep sets itself, in every spelling the scripts' parser accepts
+    (``--flag value``, ``--flag=value``, underscores for dashes)."""
+    for token in extra:
+        if not token.startswith("--"):
+            continue
+        name = token[2:].split("=", 1)[0].replace("_", "-")
+        if name in SWEEP_FLAGS:
+            raise ValueError(f"--extra-flags may not set --{name}: the sweep sets it for every run; use {SWEEP_FLAGS[name]}")
+
+
 def expand(args: Args) -> list[Run]:
     """The grid of runs behind a figure."""
     variants, env_ids = PRESETS[args.figure]
@@ -141,6 +202,7 @@ def expand(args: Args) -> list[Run]:
         if v not in VARIANTS:
             raise ValueError(f"unknown variant {v!r}; valid variants: {', '.join(VARIANTS)}")
     extra = shlex.split(args.extra_flags)
+    check_extra_flags(extra)
     suffix = "__" + hashlib.sha1(" ".join(extra).encode()).hexdigest()[:6] if extra else ""
     runs = []
     for env_id in env_ids:
@@ -157,13 +219,47 @@ def expand(args: Args) -> list[Run]:
     return runs
 
 
+_REPORTED_ROWS = set()  # (path, line) already reported: a command reads an eval.csv several times
+
+
+def _report_row(path: str, line: int, why: str) -> None:
+    if (path, line) not in _REPORTED_ROWS:
+        _REPORTED_ROWS.add((path, line))
+        print(f"warning: {path}:{line}: {why}; skipped", file=sys.stderr, flush=True)
+
+
 def read_eval_csv(path: str) -> dict:
-    """Columns of an eval.csv as float arrays ({} if it does not exist)."""
+    """Columns of an eval.csv as float arrays ({} if it does not exist).  A killed run may leave
+    its last line cut short (no newline yet), and a file may hold rows that are no eval row (wrong
+    number of columns, not numbers): each such row is reported in one line and skipped, so one bad
+    row never hides a run's other evaluations, and a torn one is never read as a number."""
     if not os.path.exists(path):
         return {}
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
-    return {k: np.array([float(r[k]) for r in rows]) for k in (rows[0] if rows else [])}
+    try:
+        with open(path, errors="replace") as f:  # a foreign byte becomes a row that is no number
+            text = f.read()
+    except OSError as err:
+        _report_row(path, 0, f"cannot be read ({err.strerror})")
+        return {}
+    lines = text.split("\n")
+    header = lines[0].split(",")
+    if "step" not in header:
+        _report_row(path, 1, "not an eval.csv header (no 'step' column)")
+        return {}
+    rows = []
+    for i, line in enumerate(lines[1:-1], start=2):  # complete lines only
+        fields = line.split(",")
+        try:
+            values = [float(x) for x in fields]
+        except ValueError:
+            values = None
+        if values is None or len(values) != len(header):
+            _report_row(path, i, f"not an eval row (expected {len(header)} numbers: {','.join(header)})")
+            continue
+        rows.append(values)
+    if len(lines) > 1 and lines[-1]:  # every row a script writes ends with a newline
+        _report_row(path, len(lines), "a torn last row (no newline: its run was killed while writing it)")
+    return {k: np.array([r[j] for r in rows]) for j, k in enumerate(header)} if rows else {}
 
 
 def is_finished(run: Run, runs_dir: str) -> bool:
@@ -171,22 +267,78 @@ def is_finished(run: Run, runs_dir: str) -> bool:
     return bool(cols) and len(cols["step"]) > 0 and cols["step"][-1] >= run.total_timesteps
 
 
-def run_one(run: Run, runs_dir: str, env_vars: dict | None = None) -> int:
-    """Run one training run to its end; its output goes to its own log file (appended, so a
-    resumed run keeps the earlier part).  A run cut short resumes from its last checkpoint: the
-    scripts do that when the same command is run again.  Returns the exit code."""
-    workdir = os.path.dirname(os.path.abspath(runs_dir))
-    if os.path.basename(os.path.abspath(runs_dir)) != "runs":
-        raise ValueError(f"--runs-dir must be a folder named 'runs' (the scripts write there), got {runs_dir!r}")
-    if is_finished(run, runs_dir):
-        return 0
+class RunRefused(Exception):
+    """A run that this command will not start (it is alive, or its directory holds foreign data)."""
+
+
+def claim_run_dir(run: Run, runs_dir: str) -> bool:
+    """Make a run's directory ready for its command; False when the run has finished already.
+
+    A run whose ``run.lock`` another process holds is alive: refused, never started twice.  A
+    directory with a checkpoint is left as it is (the script resumes from it).  One without a
+    checkpoint is cleared, file by file, only when it holds nothing but what the scripts write
+    before their first checkpoint; anything else is refused, so nothing this command cannot
+    recreate is ever deleted.  The lock is held while the directory is looked at and cleared, so
+    a run that starts meanwhile is not cleared under its feet."""
     run_dir = os.path.join(runs_dir, run.name)
-    if os.path.exists(run_dir) and not glob.glob(os.path.join(run_dir, "checkpoint_*.pt")):
-        shutil.rmtree(run_dir)  # cut short before its first checkpoint: nothing to resume, start again
+    if not os.path.isdir(run_dir):
+        if os.path.lexists(run_dir):
+            raise RunRefused(f"{run_dir} exists and is not a directory: move it away, or choose another --runs-dir")
+        return True
+    lock_path = os.path.join(run_dir, "run.lock")
+    try:
+        lock = open(lock_path, "r+") if os.path.exists(lock_path) else None
+    except OSError as err:
+        raise RunRefused(f"cannot open {lock_path} to see whether the run is alive: {err.strerror}") from None
+    try:
+        if lock is not None:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                pid = lock.read().strip() or "unknown"
+                raise RunRefused(f"{run.name} is running (pid {pid}); not started twice") from None
+            except OSError as err:
+                raise RunRefused(f"cannot lock {lock_path} to see whether the run is alive: {err.strerror}") from None
+        if is_finished(run, runs_dir):
+            return False
+        if glob.glob(os.path.join(run_dir, "checkpoint_*.pt")):
+            return True
+        entries = sorted(os.listdir(run_dir))
+        foreign = [e for e in entries if not (os.path.isfile(os.path.join(run_dir, e)) and not
+                                              os.path.islink(os.path.join(run_dir, e)) and
+                                              any(fnmatch(e, p) for p in BEFORE_FIRST_CHECKPOINT))]
+        if foreign:
+            raise RunRefused(f"{run_dir} holds no checkpoint to resume, and {', '.join(foreign)}, which no run writes "
+                             "before its first checkpoint: move it away, or choose another --runs-dir")
+        for e in entries:  # stopped before its first checkpoint: nothing to resume, start again
+            os.remove(os.path.join(run_dir, e))
+        os.rmdir(run_dir)
+        return True
+    finally:
+        if lock is not None:
+            lock.close()
+
+
+def start_run(run: Run, runs_dir: str, env_vars: dict | None = None, new_session: bool = False):
+    """Start one training run; its output goes to its own log file (appended, so a resumed run
+    keeps the earlier part).  A run cut short resumes from its last checkpoint: the scripts do
+    that when the same command is run again.  Returns the process, or None when the run has
+    finished; raises RunRefused.  ``new_session``: the run gets signals only from this harness
+    (a Ctrl-C in the terminal reaches it once, forwarded, not twice)."""
+    workdir = os.path.dirname(os.path.abspath(runs_dir))
+    if not claim_run_dir(run, runs_dir):
+        return None
     os.makedirs(os.path.join(runs_dir, "_logs"), exist_ok=True)
     with open(os.path.join(runs_dir, "_logs", f"{run.name}.log"), "a") as log:
         env = dict(os.environ, PYTHONUNBUFFERED="1", **(env_vars or {}))
-        return subprocess.run(list(run.command), cwd=workdir, env=env, stdout=log, stderr=subprocess.STDOUT).returncode
+        return subprocess.Popen(list(run.command), cwd=workdir, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=new_session)
+
+
+def run_one(run: Run, runs_dir: str, env_vars: dict | None = None) -> int:
+    """Run one training run to its end (see start_run).  Returns the exit code."""
+    proc = start_run(run, runs_dir, env_vars)
+    return 0 if proc is None else proc.wait()
 
 
 def other_commit_runs(runs: list[Run], runs_dir: str) -> list[str]:
@@ -196,10 +348,14 @@ def other_commit_runs(runs: list[Run], runs_dir: str) -> list[str]:
     lines = []
     for run in runs:
         config = os.path.join(runs_dir, run.name, "run_config.json")
-        if is_finished(run, runs_dir) or not os.path.exists(config):
+        if (is_finished(run, runs_dir) or not os.path.exists(config)
+                or not glob.glob(os.path.join(runs_dir, run.name, "checkpoint_*.pt"))):
             continue
-        with open(config) as f:
-            started_by = json.load(f).get("git_commit")
+        try:
+            with open(config) as f:
+                started_by = json.load(f).get("git_commit")
+        except (OSError, ValueError, AttributeError):
+            started_by = None  # unreadable: an unknown commit
         if started_by != current:
             lines.append(f"{run.name} was started by commit {started_by or 'unknown'}, this code is {current or 'unknown'}")
     return lines
@@ -213,12 +369,7 @@ def log_tail(run: Run, runs_dir: str, n: int = 8) -> str:
         return "".join(f.readlines()[-n:])
 
 
-def run_local(runs: list[Run], args: Args) -> list[Run]:
-    """A pool of --workers processes.  Returns the failed runs."""
-    todo = [r for r in runs if not is_finished(r, args.runs_dir)]
-    print(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {len(todo)} to run with {args.workers} workers",
-          flush=True)
-    threads = args.threads_per_run or max(1, (os.cpu_count() or 1) // args.workers)
+def visible_gpus() -> list[str]:
     gpus = [g for g in os.environ.get("CUDA_VISIBLE_DEVICES", "").split(",") if g]
     if not gpus:
         try:
@@ -227,48 +378,87 @@ def run_local(runs: list[Run], args: Args) -> list[Run]:
             gpus = [str(i) for i in range(torch.cuda.device_count())]
         except ImportError:
             gpus = []
-    state = {"done": 0, "running": 0, "failed": [], "interrupted": []}
-    stopping = threading.Event()  # a signal reached the runs: start no new one
+    return gpus
+
+
+def run_local(runs: list[Run], args: Args) -> list[Run]:
+    """A pool of --workers processes, started and watched from this (the main) thread, so that a
+    signal to this command reaches every running run.  Returns the runs that failed or were
+    refused; exits with code 3 when a signal stopped the sweep."""
+    todo = [r for r in runs if not is_finished(r, args.runs_dir)]
+    print(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {len(todo)} to run with {args.workers} workers",
+          flush=True)
+    threads = args.threads_per_run or max(1, (os.cpu_count() or 1) // args.workers)
+    gpus = visible_gpus()
+    pending = list(enumerate(todo))
+    running = {}  # process -> [run, how many of the received signals it was sent]
+    received = []  # the signals that reached this command, in order
+    failed, refused, done = [], [], 0
+    stopped_by_run = False  # a run was stopped by a signal from elsewhere (a scheduler): start no new one
     start = time.time()
 
     def status():
-        done = state["done"] + len(state["failed"])
-        eta = (time.time() - start) / done * (len(todo) - done) if done else float("nan")
+        ended = done + len(failed)
+        eta = (time.time() - start) / ended * (len(todo) - ended - len(refused)) if ended else float("nan")
         eta_text = f"{eta / 60:.0f} min" if eta == eta else "?"
-        print(f"[reproduce] done {state['done']} | running {state['running']} | failed {len(state['failed'])} | "
-              f"left {len(todo) - done - state['running']} | ETA {eta_text}", flush=True)
+        print(f"[reproduce] done {done} | running {len(running)} | failed {len(failed)} | "
+              f"left {len(pending)} | ETA {eta_text}", flush=True)
 
-    def work(i_run):
-        i, run = i_run
-        if stopping.is_set():
-            return
-        env_vars = {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
-        if gpus:
-            env_vars["CUDA_VISIBLE_DEVICES"] = gpus[i % len(gpus)]
-        state["running"] += 1
-        code = run_one(run, args.runs_dir, env_vars)
-        state["running"] -= 1
-        if code == 0:
-            state["done"] += 1
-        elif code in INTERRUPTED:
-            stopping.set()
-            state["interrupted"].append(run)
-            print(f"[reproduce] {run.name} stopped by a signal (exit {code}); it resumes when this command is run "
-                  "again. No new run is started.", flush=True)
-            return
-        else:
-            state["failed"].append(run)
-            print(f"[reproduce] FAILED {run.name} (exit {code}); log tail:\n{log_tail(run, args.runs_dir)}", flush=True)
-        status()
-
-    with ThreadPoolExecutor(args.workers) as pool:
-        list(pool.map(work, enumerate(todo)))
-    if stopping.is_set():
-        unfinished = [r.name for r in todo if not is_finished(r, args.runs_dir)]
-        print(f"[reproduce] interrupted: {len(unfinished)} of {len(todo)} runs did not finish; the same command "
-              "resumes them", flush=True)
+    # a signal only records itself; the loop below forwards it.  A signal this command was started
+    # with ignored (nohup, a background job) stays ignored, here and in the runs.
+    handled = [s for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP) if signal.getsignal(s) is not signal.SIG_IGN
+               and threading.current_thread() is threading.main_thread()]  # signals reach the main thread only
+    previous = {s: signal.signal(s, lambda signum, frame: received.append(signum)) for s in handled}
+    try:
+        while running or (pending and not received and not stopped_by_run):
+            while pending and len(running) < args.workers and not received and not stopped_by_run:
+                i, run = pending.pop(0)
+                env_vars = {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+                if gpus:
+                    env_vars["CUDA_VISIBLE_DEVICES"] = gpus[i % len(gpus)]
+                try:
+                    proc = start_run(run, args.runs_dir, env_vars, new_session=True)
+                except RunRefused as err:
+                    print(f"error: {err}", file=sys.stderr, flush=True)
+                    refused.append(run)
+                    continue
+                if proc is None:
+                    done += 1
+                else:
+                    running[proc] = [run, 0]
+            for proc, entry in running.items():  # SIGHUP as SIGTERM: the runs checkpoint on SIGTERM
+                for signum in received[entry[1]:]:
+                    proc.send_signal(signal.SIGTERM if signum == signal.SIGHUP else signum)
+                entry[1] = len(received)
+            for proc in [p for p in running if p.poll() is not None]:
+                run, signalled = running.pop(proc)
+                code = proc.returncode
+                if code == 0:
+                    done += 1
+                elif signalled:
+                    pass  # stopped by this command's signal, whatever its code (it may not have started yet)
+                elif code in INTERRUPTED:
+                    stopped_by_run = True
+                    print(f"[reproduce] {run.name} stopped by a signal (exit {code}); it resumes when this command is "
+                          "run again. No new run is started.", flush=True)
+                    continue
+                else:
+                    failed.append(run)
+                    print(f"[reproduce] FAILED {run.name} (exit {code}); log tail:\n{log_tail(run, args.runs_dir)}",
+                          flush=True)
+                if not received:
+                    status()
+            time.sleep(0.2)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    if received or stopped_by_run:
+        unfinished = [r for r in todo if not is_finished(r, args.runs_dir)]
+        why = f"by {signal.Signals(received[0]).name}" if received else "(a run was stopped by a signal)"
+        print(f"error: interrupted {why}: {len(unfinished)} of {len(todo)} runs did not finish; the same command "
+              "resumes them", file=sys.stderr, flush=True)
         sys.exit(3)
-    return state["failed"]
+    return failed + refused
 
 
 class _SlurmTask:
@@ -277,8 +467,11 @@ class _SlurmTask:
     def __init__(self, run: Run, runs_dir: str):
         self.run, self.runs_dir = run, runs_dir
 
-    def __call__(self) -> int:
-        code = run_one(self.run, self.runs_dir)
+    def __call__(self):
+        try:
+            code = run_one(self.run, self.runs_dir)
+        except RunRefused as err:  # not a failure of the run: reported as refused, and not retried
+            return str(err)
         if code in INTERRUPTED:  # checkpointed on the scheduler's signal; the requeued task resumes it
             return code
         if code != 0:
@@ -295,7 +488,8 @@ def run_slurm(runs: list[Run], args: Args) -> list[Run]:
     try:
         import submitit
     except ImportError:
-        sys.exit("error: --executor slurm needs submitit: pip install submitit")
+        print("error: --executor slurm needs submitit: pip install submitit", file=sys.stderr)
+        sys.exit(2)
     todo = [r for r in runs if not is_finished(r, args.runs_dir)]
     executor = submitit.AutoExecutor(folder=os.path.join(args.runs_dir, "_submitit"), cluster=args.slurm_cluster)
     params = dict(timeout_min=args.timeout_min)
@@ -307,9 +501,17 @@ def run_slurm(runs: list[Run], args: Args) -> list[Run]:
     failed = []
     for run, job in zip(todo, jobs):
         try:
-            job.result()
+            result = job.result()
+        except KeyboardInterrupt:
+            print(f"error: interrupted while waiting for array job {jobs[0].job_id.split('_')[0]}; its tasks keep running "
+                  "(scancel stops them), and the same command resumes what did not finish", file=sys.stderr)
+            sys.exit(3)
         except Exception as err:  # noqa: BLE001 -- report and keep going
             print(f"[reproduce] FAILED {run.name}: {err}", flush=True)
+            failed.append(run)
+            continue
+        if isinstance(result, str):
+            print(f"error: {result}", file=sys.stderr, flush=True)
             failed.append(run)
     return failed
 
@@ -325,7 +527,37 @@ def bootstrap_ci(values: np.ndarray) -> tuple:
     return m, float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
+def eval_path(run: Run, args: Args) -> str:
+    """Where a run's evaluations are: its own eval.csv, or the copy kept under --from."""
+    if args.from_dir:
+        return os.path.join(args.from_dir, f"{run.name}.csv")
+    return os.path.join(args.runs_dir, run.name, "eval.csv")
+
+
+def fmt_range(low: float, high: float) -> str:
+    return f"{low:.2f}" if low == high else f"{low:.2f}–{high:.2f}"
+
+
+def draw_published(ax, env_id: str, x_max: float) -> None:
+    """The published success rates of PUBLISHED as marks with bars over their range, side by side
+    around 1M steps, and around 2M steps when the runs' axis reaches that far."""
+    entries = PUBLISHED.get(env_id, [])
+    x_max = max(x_max, 1_000_000)
+    for k, ((method, sources, by_step), marker) in enumerate(zip(entries, "sDv^<>")):
+        steps = [s for s in sorted(by_step) if s <= x_max]
+        if not steps:
+            continue
+        xs = [s + (k - (len(entries) - 1) / 2) * 0.012 * x_max for s in steps]
+        lows, highs = (np.array([by_step[s][j] for s in steps]) for j in (0, 1))
+        mids = (lows + highs) / 2
+        ax.errorbar(xs, mids, yerr=[mids - lows, highs - mids], fmt=marker, color=str(0.15 + 0.17 * k), ms=4,
+                    capsize=3, lw=1, label=f"published: {method.split(',')[0]} ({sources})")
+
+
 def plot(runs: list[Run], args: Args) -> None:
+    """The figure (one panel per env) and its table.  Writes nothing when no run has an
+    evaluation; both files are written under temporary names and then renamed, so an earlier
+    figure is replaced only by a complete one."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -334,55 +566,91 @@ def plot(runs: list[Run], args: Args) -> None:
     # the auxiliary-ratio figure plots the share of auxiliary attempts, every other one eval success
     metric, label = (("auxiliary_ratio", "auxiliary attempt ratio") if args.figure == "auxiliary-ratio"
                      else ("success_rate", "eval success rate"))
+    curves = {r: read_eval_csv(eval_path(r, args)) for r in runs}
+    curves = {r: c for r, c in curves.items() if c and metric in c}
+    if not curves:
+        where = f"{args.from_dir}/<run-name>.csv" if args.from_dir else f"{args.runs_dir}/<run-name>/eval.csv"
+        print(f"error: no evaluations to plot: none of the {len(runs)} runs has {metric} rows in {where}; "
+              "nothing written", file=sys.stderr)
+        sys.exit(1)
+    earl = args.figure == "earl"
     env_ids = list(dict.fromkeys(r.env_id for r in runs))
     variants = list(dict.fromkeys(r.variant for r in runs))
     fig, axes = plt.subplots(1, len(env_ids), figsize=(4.2 * len(env_ids), 3.4), squeeze=False)
-    table = [f"# {args.figure} ({args.scale} scale)\n",
-             f"{label.capitalize()}, mean over seeds [95 % bootstrap CI] (n = seeds with data at that step).\n"]
+    table = [f"# {args.figure} ({args.scale} scale)\n"]
+    if earl:
+        table.append(f"{label.capitalize()}, mean over seeds [min–max over seeds] (n = seeds with data at that "
+                     "step); then the deployed-policy success rates published at 1,000,000 steps, means over 5 "
+                     "seeds from the EARL benchmark's released numbers and RISC's released data (a range spans the "
+                     "two sources' means; those baselines used their own network sizes and settings).\n")
+    else:
+        table.append(f"{label.capitalize()}, mean over seeds [95 % bootstrap CI] (n = seeds with data at that step).\n")
     for ax, env_id in zip(axes[0], env_ids):
         budget = next(r.total_timesteps for r in runs if r.env_id == env_id)
-        marks = [int(budget * f) for f in (0.25, 0.5, 1.0)]
+        marks = list(EARL_MARKS) if earl else [int(budget * f) for f in (0.25, 0.5, 1.0)]
         table += [f"\n## {env_id}\n", "| variant | " + " | ".join(f"{m:,} steps" for m in marks) + " |",
                   "|---|" + "---|" * len(marks)]
+        x_max = budget
         for variant in variants:
-            curves = [read_eval_csv(os.path.join(args.runs_dir, r.name, "eval.csv"))
-                      for r in runs if r.env_id == env_id and r.variant == variant]
-            curves = [c for c in curves if c and metric in c]
-            if not curves:
+            cs = [c for r, c in curves.items() if r.env_id == env_id and r.variant == variant]
+            if not cs:
                 continue
             # every step some seed reached; a run cut short contributes up to where it got
-            steps = sorted(set.union(*(set(c["step"].tolist()) for c in curves)))
-            stats = [bootstrap_ci(np.array([c[metric][c["step"] == s][0] for c in curves if s in c["step"]]))
+            steps = sorted(set.union(*(set(c["step"].tolist()) for c in cs)))
+            x_max = max(x_max, steps[-1])
+            stats = [bootstrap_ci(np.array([c[metric][c["step"] == s][0] for c in cs if s in c["step"]]))
                      for s in steps]
-            mean, lo, hi = (np.array(x) for x in zip(*stats)) if stats else (np.array([]),) * 3
-            line, = ax.plot(steps, mean, label=f"{VARIANT_LABELS[variant]} (n={len(curves)})")
+            mean, lo, hi = (np.array(x) for x in zip(*stats))
+            line, = ax.plot(steps, mean, label=f"{VARIANT_LABELS[variant]} (n={len(cs)})")
             ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
             cells = []
             for m in marks:
-                vals = np.array([c[metric][c["step"] <= m][-1] for c in curves if c["step"][-1] >= m])
-                if len(vals):
+                vals = np.array([c[metric][c["step"] <= m][-1] for c in cs if c["step"][-1] >= m])
+                if not len(vals):
+                    cells.append("—")
+                elif earl:
+                    cells.append(f"{np.mean(vals):.2f} [{vals.min():.2f}–{vals.max():.2f}] (n={len(vals)})")
+                else:
                     mu, l, h = bootstrap_ci(vals)
                     cells.append(f"{mu:.2f} [{l:.2f}, {h:.2f}] (n={len(vals)})")
-                else:
-                    cells.append("—")
             table.append(f"| {VARIANT_LABELS[variant]} | " + " | ".join(cells) + " |")
+        if earl:
+            draw_published(ax, env_id, x_max)
+            for method, sources, by_step in PUBLISHED.get(env_id, []):
+                cells = [fmt_range(*by_step[m]) if m == 1_000_000 and m in by_step else "—" for m in marks]
+                table.append(f"| published: {method} ({sources}) | " + " | ".join(cells) + " |")
         ax.set_title(env_id)
         ax.set_xlabel("environment steps")
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel(label)
-    axes[0][-1].legend(fontsize=7, loc="lower right")
+    if earl:  # beside the panels: the published marks sit where the curves end
+        axes[0][-1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5), title=PUBLISHED_SOURCES,
+                           title_fontsize=6)
+    else:
+        axes[0][-1].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     os.makedirs(args.figures_dir, exist_ok=True)
     png = os.path.join(args.figures_dir, f"{args.figure}.png")
-    fig.savefig(png, dpi=120)
-    with open(os.path.join(args.figures_dir, f"{args.figure}.md"), "w") as f:
+    md = png[:-4] + ".md"
+    fig.savefig(png + ".tmp", dpi=120, format="png", bbox_inches="tight" if earl else None)
+    with open(md + ".tmp", "w") as f:
         f.write("\n".join(table) + "\n")
-    print(f"wrote {png} and {png[:-4]}.md", flush=True)
+    os.replace(png + ".tmp", png)
+    os.replace(md + ".tmp", md)
+    print(f"wrote {png} and {md}", flush=True)
 
 
 def main(argv=None):
-    args = tyro.cli(Args, args=argv)
+    try:
+        return sweep(tyro.cli(Args, args=argv))
+    except KeyboardInterrupt:  # Ctrl-C outside the runs' loop (which forwards it to the runs)
+        print("error: interrupted (Ctrl-C)", file=sys.stderr)
+        sys.exit(3)
+
+
+def sweep(args: Args):
+    """Check the options, then print, plot or run the grid."""
     try:
         runs = expand(args)
     except ValueError as err:
@@ -394,6 +662,12 @@ def main(argv=None):
     if args.threads_per_run is not None and args.threads_per_run < 1:
         print(f"error: --threads-per-run must be positive, got {args.threads_per_run}", file=sys.stderr)
         sys.exit(2)
+    if args.from_dir is not None and not args.plot:
+        print("error: --from is for --plot (the runs themselves always write under --runs-dir)", file=sys.stderr)
+        sys.exit(2)
+    if args.from_dir is not None and not os.path.isdir(args.from_dir):
+        print(f"error: --from {args.from_dir}: no such directory", file=sys.stderr)
+        sys.exit(2)
     if args.dry_run:
         for r in runs:
             print(shlex.join(r.command))
@@ -401,6 +675,10 @@ def main(argv=None):
     if args.plot:
         plot(runs, args)
         return runs
+    if os.path.basename(os.path.abspath(args.runs_dir)) != "runs":
+        print(f"error: --runs-dir must be a folder named 'runs' (the scripts write there), got {args.runs_dir!r}",
+              file=sys.stderr)
+        sys.exit(2)
     other = other_commit_runs(runs, args.runs_dir)
     if other and not args.allow_other_commit:
         for line in other:
@@ -412,9 +690,10 @@ def main(argv=None):
     if version["git_dirty"]:
         print(f"warning: the code has uncommitted changes (commit {version['git_commit']}): "
               "the runs cannot be traced to a commit", file=sys.stderr, flush=True)
-    failed = (run_local if args.executor == "local" else run_slurm)(runs, args)
-    if failed:
-        print(f"{len(failed)} of {len(runs)} runs failed: {', '.join(r.name for r in failed)}", flush=True)
+    unfinished = (run_local if args.executor == "local" else run_slurm)(runs, args)
+    if unfinished:
+        print(f"{len(unfinished)} of {len(runs)} runs did not finish: {', '.join(r.name for r in unfinished)}",
+              flush=True)
         sys.exit(1)
     return runs
 

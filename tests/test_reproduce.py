@@ -1,13 +1,24 @@
-"""benchmarks/reproduce.py: the grids behind the paper's figures, and tiny sweeps end to end
-through the local executor and through submitit's local executor."""
+"""benchmarks/reproduce.py: the grids behind the paper's figures, tiny sweeps end to end through
+the local executor and through submitit's local executor, run directories that are never taken
+from a live run or emptied of foreign data, the flags the sweep keeps to itself, signals, and
+plots (robust to torn rows, never an empty one over a figure, from the committed eval files, and
+the 'earl' figure with the published numbers)."""
 
 import csv
+import fcntl
+import glob
 import os
+import re
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 
 import envs_reset_free
 from benchmarks import reproduce
+from helpers import ROOT
 
 TINY = ("--critic-hidden-dim 32 --actor-hidden-dim 32 --batch-size 32 --curriculum-pool-size 20 "
         "--num-curriculum-goals 5 --curriculum-update-frequency 2 --eval-frequency 100 --num-eval-episodes 2 "
@@ -73,3 +84,256 @@ def test_submitit_sweep_with_its_local_executor(tmp_path):
     pytest.importorskip("submitit")
     check_sweep(tmp_path, ["--executor", "slurm", "--slurm-cluster", "local", "--timeout-min", "10"])
     assert (tmp_path / "runs" / "_submitit").exists()
+
+
+# ---- run directories: a live run is never started twice, foreign data never deleted ----------
+def tiny_argv(tmp_path, total=150):
+    return ["--env-ids", "PointUMaze", "--variants", "ibc", "--seeds", "1", "--total-timesteps", str(total),
+            f"--extra-flags={TINY}", "--runs-dir", str(tmp_path / "runs"), "--figures-dir", str(tmp_path / "figures")]
+
+
+def error_lines(err):
+    return [line for line in err.splitlines() if line.startswith("error:")]
+
+
+def test_a_live_run_is_refused_and_its_directory_left_alone(tmp_path, capsys):
+    argv = tiny_argv(tmp_path)
+    (run,) = reproduce.main(argv + ["--dry-run"])
+    run_dir = tmp_path / "runs" / run.name
+    run_dir.mkdir(parents=True)
+    (run_dir / "eval.csv").write_text("step,wall_seconds,success_rate\n0,0.1,0\n")  # no checkpoint yet
+    with open(run_dir / "run.lock", "w") as lock:  # what a live training process holds for its whole life
+        lock.write("4242\n")
+        lock.flush()
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as e:
+            reproduce.main(argv)
+    assert e.value.code != 0
+    out, err = capsys.readouterr()
+    assert error_lines(err) == [f"error: {run.name} is running (pid 4242); not started twice"]
+    assert f"1 of 1 runs did not finish: {run.name}" in out
+    assert sorted(os.listdir(run_dir)) == ["eval.csv", "run.lock"]
+    assert not (tmp_path / "runs" / "_logs").exists()  # no second process was started
+
+
+def test_a_run_dir_without_checkpoint_but_with_other_data_is_never_deleted(tmp_path, capsys):
+    argv = tiny_argv(tmp_path)
+    (run,) = reproduce.main(argv + ["--dry-run"])
+    run_dir = tmp_path / "runs" / run.name
+    (run_dir / "videos").mkdir(parents=True)
+    (run_dir / "eval.csv").write_text("step,wall_seconds,success_rate\n0,0.1,0\n")
+    (run_dir / "run_config.json").write_text("{}")
+    (run_dir / "results.npz").write_text("kept\n")
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        reproduce.main(argv)
+    assert e.value.code != 0
+    (line,) = error_lines(capsys.readouterr().err)
+    assert "results.npz" in line and "videos" in line and "holds no checkpoint" in line
+    assert sorted(os.listdir(run_dir)) == ["eval.csv", "results.npz", "run_config.json", "videos"]
+
+
+def test_a_run_dir_stopped_before_its_first_checkpoint_is_cleared_file_by_file(tmp_path):
+    runs_dir = tmp_path / "runs"
+    (run,) = reproduce.expand(reproduce.Args(env_ids=["PointUMaze"], variants=["ibc"], seeds=[1]))
+    run_dir = runs_dir / run.name
+    run_dir.mkdir(parents=True)
+    for name in ("eval.csv", "attempts.csv", "run_config.json", "events.out.tfevents.1.host.1.0", "run.lock",
+                 "checkpoint_000000005000.pt.tmp"):  # what the scripts write before their first checkpoint
+        (run_dir / name).write_text("step\n")
+    assert reproduce.claim_run_dir(run, str(runs_dir)) is True
+    assert not run_dir.exists()
+    run_dir.mkdir()
+    (run_dir / "checkpoint_000000005000.pt").write_text("")  # a checkpoint: left for the script to resume
+    (run_dir / "results.npz").write_text("")
+    assert reproduce.claim_run_dir(run, str(runs_dir)) is True
+    assert sorted(os.listdir(run_dir)) == ["checkpoint_000000005000.pt", "results.npz"]
+
+
+# ---- --extra-flags may not set what the sweep sets -------------------------------------------
+@pytest.mark.parametrize("extra, flag, option", [
+    ("--seed 3", "--seed", "--seeds"),
+    ("--bf16 --seed=3", "--seed", "--seeds"),
+    ("--env_id PointUMaze", "--env-id", "--env-ids"),
+    ("--env-id=FetchReach", "--env-id", "--env-ids"),
+    ("--run-name mine", "--run-name", "--runs-dir"),
+    ("--total_timesteps=500", "--total-timesteps", "--total-timesteps"),
+    ("--no-curriculum", "--no-curriculum", "--variants"),
+    ("--curriculum", "--curriculum", "--variants"),
+    ("--no_auxiliary", "--no-auxiliary", "--variants"),
+    ("--always-auxiliary", "--always-auxiliary", "--variants"),
+    ("--num-eval-episodes 4 --oracle", "--oracle", "--variants"),
+])
+def test_extra_flags_may_not_set_what_the_sweep_sets(extra, flag, option, capsys):
+    with pytest.raises(SystemExit) as e:
+        reproduce.main(["--env-ids", "PointUMaze", "--seeds", "1", f"--extra-flags={extra}", "--dry-run"])
+    assert e.value.code == 2
+    (line,) = error_lines(capsys.readouterr().err)
+    assert f"may not set {flag}:" in line and f"use {option}" in line
+    # flags that merely start like one of them pass (the tiny sizes hold --curriculum-pool-size)
+    assert len(reproduce.main(["--env-ids", "PointUMaze", "--seeds", "1", f"--extra-flags={TINY}", "--dry-run"])) == 5
+
+
+# ---- plotting ------------------------------------------------------------------------------
+def test_torn_and_foreign_eval_rows_are_reported_and_skipped(tmp_path, capsys):
+    argv = tiny_argv(tmp_path)
+    (run,) = reproduce.main(argv + ["--dry-run"])
+    path = tmp_path / "runs" / run.name / "eval.csv"
+    path.parent.mkdir(parents=True)
+    # a foreign row, a row with a column missing, and the torn last row of a killed run (no newline)
+    path.write_text("step,wall_seconds,success_rate\n0,0.1,0.25\n75,0.2,0.5\nfoo,bar,baz\n120,0.3\n150,0.4,1")
+    capsys.readouterr()
+    assert reproduce.read_eval_csv(str(path))["step"].tolist() == [0, 75]
+    assert not reproduce.is_finished(run, str(tmp_path / "runs"))  # the torn row at the budget is not read
+    reproduce.main(argv + ["--plot"])
+    warnings = capsys.readouterr().err.splitlines()
+    assert [w.split(": ")[1] for w in warnings if w.startswith("warning:")] == [f"{path}:{i}" for i in (4, 5, 6)]
+    table = (tmp_path / "figures" / "ablation.md").read_text()
+    assert "| IBC | 0.25 [0.25, 0.25] (n=1) | 0.50 [0.50, 0.50] (n=1) | — |" in table  # good rows only
+
+
+@pytest.mark.parametrize("source", ["runs", "from"])
+def test_plot_without_evaluations_refuses_and_keeps_the_figure(source, tmp_path, capsys):
+    figures = tmp_path / "figures"
+    figures.mkdir()
+    (figures / "ablation.png").write_bytes(b"the committed figure")
+    (figures / "ablation.md").write_text("the committed table\n")
+    (tmp_path / "empty").mkdir()
+    argv = ["--env-ids", "PointUMaze", "--seeds", "1", "2", "--plot", "--runs-dir", str(tmp_path / "runs"),
+            "--figures-dir", str(figures)] + (["--from", str(tmp_path / "empty")] if source == "from" else [])
+    with pytest.raises(SystemExit) as e:
+        reproduce.main(argv)
+    assert e.value.code != 0
+    (line,) = error_lines(capsys.readouterr().err)
+    assert "no evaluations to plot" in line and "nothing written" in line
+    assert sorted(os.listdir(figures)) == ["ablation.md", "ablation.png"]
+    assert (figures / "ablation.png").read_bytes() == b"the committed figure"
+    assert (figures / "ablation.md").read_text() == "the committed table\n"
+
+
+def test_plot_from_the_committed_eval_files_redraws_the_committed_table(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    reproduce.main(["--figure", "ablation", "--scale", "cpu", "--env-ids", "PointUMaze", "--variants", "ibc", "naive",
+                    "ibc-no-bidirectional", "--seeds", "1", "2", "3", "--plot", "--from", "figures/ablation_eval",
+                    "--figures-dir", str(tmp_path)])
+    with open(os.path.join(ROOT, "figures", "ablation.md")) as f:
+        assert (tmp_path / "ablation.md").read_text() == f.read()
+    assert (tmp_path / "ablation.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("scale, published_steps", [("cpu", [1_000_000]), ("paper", [1_000_000, 2_000_000])])
+def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_steps, tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    evals = tmp_path / "eval"
+    evals.mkdir()
+    success = {1: (0, 0.2, 0.4, 0.6), 2: (0, 0.4, 0.6, 1.0)}  # at 0, 250k, 500k and 1M steps
+    for env_id in ("SawyerDoor", "TabletopManipulation"):
+        for variant in ("ibc", "naive"):
+            for seed, rates in success.items():
+                rows = "".join(f"{s},1.0,{r},-10,{s}\n" for s, r in zip((0, 250_000, 500_000, 1_000_000), rates))
+                (evals / f"{env_id}__{variant}__{scale}__s{seed}.csv").write_text(
+                    "step,wall_seconds,success_rate,return,deployed_policy_metric\n" + rows)
+    saved = []
+    savefig = matplotlib.figure.Figure.savefig
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: (saved.append(fig), savefig(fig, *a, **k)))
+    reproduce.main(["--figure", "earl", "--scale", scale, "--seeds", "1", "2", "--plot", "--from", str(evals),
+                    "--figures-dir", str(tmp_path / "figures")])
+    assert (tmp_path / "figures" / "earl.png").stat().st_size > 10_000
+    table = (tmp_path / "figures" / "earl.png").with_suffix(".md").read_text()
+    assert "| variant | 250,000 steps | 500,000 steps | 1,000,000 steps |" in table
+    assert table.count("| IBC | 0.30 [0.20–0.40] (n=2) | 0.50 [0.40–0.60] (n=2) | 0.80 [0.60–1.00] (n=2) |") == 2
+    for env_id, published in reproduce.PUBLISHED.items():
+        section = table.split(f"## {env_id}\n")[1].split("## ")[0]
+        assert section.index("| IBC |") < section.index("| published:")  # ours first, then the published rows
+        for method, sources, by_step in published:
+            low, high = by_step[1_000_000]
+            value = f"{low:.2f}" if low == high else f"{low:.2f}–{high:.2f}"
+            assert f"| published: {method} ({sources}) | — | — | {value} |" in section
+    assert "| published: naive reset-free SAC (EARL, RISC) | — | — | 0.08–0.22 |" in table
+    assert "| published: RISC, demo-free state of the art (RISC) | — | — | 0.99 |" in table
+    (fig,) = saved
+    legend = fig.axes[-1].get_legend()
+    texts = [t.get_text() for t in legend.get_texts()]
+    assert "published: naive reset-free SAC (EARL, RISC)" in texts and "published: RISC (RISC)" in texts
+    assert "EARL benchmark (released numbers)" in legend.get_title().get_text()
+    assert "RISC (released data)" in legend.get_title().get_text()
+    for ax, env_id in zip(fig.axes, ("SawyerDoor", "TabletopManipulation")):
+        marks = [c for c in ax.containers if isinstance(c, matplotlib.container.ErrorbarContainer)]
+        assert len(marks) == len(reproduce.PUBLISHED[env_id])
+        for mark, (method, sources, by_step) in zip(marks, reproduce.PUBLISHED[env_id]):
+            xs, ys = mark.lines[0].get_data()
+            assert [round(x, -5) for x in xs] == published_steps  # side by side around each step
+            assert list(ys) == pytest.approx([sum(by_step[s]) / 2 for s in published_steps])
+
+
+# ---- signals: the runs checkpoint, none is left running, none is reported as failed -----------
+def default_signals():
+    """In the child before it runs: a Ctrl-C and a hangup reach reproduce as from a terminal, even
+    when these tests run as a background job (which starts with SIGINT ignored)."""
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, signal.SIG_DFL)
+
+
+def processes_in(workdir):
+    """The live processes whose working directory is ``workdir`` (the runs of a sweep there)."""
+    pids = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            if os.readlink(f"/proc/{pid}/cwd") == os.path.realpath(workdir):
+                pids.append(int(pid))
+        except OSError:  # gone, or a zombie
+            pass
+    return pids
+
+
+def interrupt_sweep(tmp_path, signum, ready):
+    """Start a one-run sweep as its own process, wait until ``ready(log text)``, send it ``signum``,
+    and return (exit code, stdout, stderr).  Any run left alive is killed (and the test fails)."""
+    argv = [sys.executable, "-m", "benchmarks.reproduce"] + tiny_argv(tmp_path, total=100_000)
+    proc = subprocess.Popen(argv, cwd=ROOT, env=dict(os.environ, MUJOCO_GL="egl"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=default_signals)
+    try:
+        deadline = time.time() + 90
+        logs = tmp_path / "runs" / "_logs"
+        while not (logs.exists() and any(ready(p.read_text()) for p in logs.iterdir())):
+            assert proc.poll() is None and time.time() < deadline, proc.communicate()
+            time.sleep(0.05)
+        proc.send_signal(signum)
+        out, err = proc.communicate(timeout=60)
+        left = processes_in(tmp_path)
+        assert not left, f"runs left alive: {left}"
+        return proc.returncode, out, err
+    finally:
+        for pid in processes_in(tmp_path):
+            os.kill(pid, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+def check_interrupted(code, out, err):
+    assert code == 3, (out, err)
+    (line,) = error_lines(err)
+    assert line.startswith("error: interrupted by ") and line.endswith("1 of 1 runs did not finish; the same command "
+                                                                      "resumes them")
+    assert "Traceback" not in out + err and "FAILED" not in out + err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_reaches_the_runs_which_checkpoint_and_exit(signum, tmp_path):
+    progress = re.compile(r"^step +\d+/100000", re.MULTILINE)  # the run's first progress line
+    code, out, err = interrupt_sweep(tmp_path, signum, lambda log: progress.search(log) is not None)
+    check_interrupted(code, out, err)
+    assert f"by {signal.Signals(signum).name}:" in err
+    (run_dir,) = [p for p in (tmp_path / "runs").iterdir() if p.name != "_logs"]
+    assert glob.glob(str(run_dir / "checkpoint_*.pt"))
+
+
+@pytest.mark.slow
+def test_a_hangup_while_the_run_is_still_starting_is_no_failure(tmp_path):
+    code, out, err = interrupt_sweep(tmp_path, signal.SIGHUP, lambda log: True)  # its log exists: it was started
+    check_interrupted(code, out, err)
+    assert "by SIGHUP:" in err
