@@ -21,6 +21,27 @@ Two kinds of env are built for every task, both ``gymnasium.Env`` with a ``Dict`
                            and g_eval, the episode terminates on (forward) success and truncates
                            at the task's eval horizon.
 
+gymnasium ids.  ``import envs_reset_free`` registers both envs of every task with gymnasium, in
+the ``ibc`` namespace: ``gymnasium.make("ibc/<env id>-v0")`` is ``make_env(env id)`` and
+``gymnasium.make("ibc/<env id>Eval-v0")`` is ``make_eval_env(env id)``; keyword arguments
+(``seed``, ``render_mode``, ``hard_reset_horizon``) pass through.  The ids:
+
+    ibc/FetchPush-v0                ibc/FetchPushEval-v0
+    ibc/FetchPickAndPlace-v0        ibc/FetchPickAndPlaceEval-v0
+    ibc/FetchReach-v0               ibc/FetchReachEval-v0
+    ibc/PointUMaze-v0               ibc/PointUMazeEval-v0
+    ibc/TabletopManipulation-v0     ibc/TabletopManipulationEval-v0
+    ibc/SawyerDoor-v0               ibc/SawyerDoorEval-v0
+    ibc/SawyerDoorVel-v0            ibc/SawyerDoorVelEval-v0
+
+``gymnasium.make`` returns the env itself, without the TimeLimit, order-enforcing and env-checker
+wrappers it adds by default (``register_gymnasium_envs`` says why).
+
+Saving and restoring.  ``get_state()`` returns everything that decides an env's future and
+``set_state(state)`` continues from it bit-identically.  ``set_state`` checks the whole state
+first (every key present, every array of its shape and finite) and refuses a bad one with a
+ValueError that names the entry, leaving the env exactly as it was.
+
 Goal space.  Goals of both modes live in one vector space of dimension ``task.goal_dim`` =
 max(len(phi_f), len(phi_a)); the shorter map is padded with zeros (only TabletopManipulation,
 where phi_f = (hand, mug) is 4-D and phi_a = hand is 2-D, so an auxiliary goal is
@@ -135,7 +156,14 @@ class Task:
         return self.goal_distance(achieved_goal, desired_goal) <= self.threshold(mode)
 
     def compute_reward(self, achieved_goal, desired_goal, mode: str) -> np.ndarray:
-        """Sparse reward in {-1, 0}: 0 iff the goal is reached under ``mode``'s threshold."""
+        """Sparse reward in {-1, 0}: 0 iff the goal is reached under ``mode``'s threshold.
+        Batched over leading dims (they broadcast); the last dim of both goals must be
+        ``goal_dim`` (ValueError otherwise: numpy would broadcast a 1-D goal silently)."""
+        for name, goal in (("achieved_goal", achieved_goal), ("desired_goal", desired_goal)):
+            shape = np.shape(goal)
+            if not shape or shape[-1] != self.goal_dim:
+                raise ValueError(f"{name} of {self.env_id} must have goal dimension {self.goal_dim} "
+                                 f"(shape (..., {self.goal_dim})), got shape {shape}")
         return self.is_success(achieved_goal, desired_goal, mode).astype(np.float64) - 1.0
 
     def goal_state(self, goal, mode: str, reference) -> np.ndarray:
@@ -313,7 +341,8 @@ class ResetFreeGoalEnv(gym.Env):
 
     def compute_reward(self, achieved_goal, desired_goal, info=None):
         """Batched sparse reward.  The mode is ``info["mode"]`` (a dict, or a sequence of dicts
-        as gymnasium's HER convention passes), else the env's current mode."""
+        as gymnasium's HER convention passes), else the env's current mode.  Goals of another
+        dimension than ``task.goal_dim`` raise a ValueError (``Task.compute_reward``)."""
         mode = self.mode
         if isinstance(info, dict) and "mode" in info:
             mode = info["mode"]
@@ -338,7 +367,33 @@ class ResetFreeGoalEnv(gym.Env):
                 "action_space_random": self.action_space.np_random.bit_generator.state,
                 "train_goals": None if self.train_goals is None else self.train_goals.copy()}
 
+    _STATE_KEYS = ("core", "goal", "mode", "steps_since_reset", "has_reset", "np_random", "action_space_random",
+                   "train_goals")
+
+    def check_state(self, state: dict) -> None:
+        """ValueError naming the bad entry (its key, the expected and the received shape, or that
+        it holds non-finite values) unless ``state`` is a complete ``get_state`` of this env."""
+        task = self.task
+        _check_keys(state, self._STATE_KEYS)
+        self.core.check_state(state["core"], ("core",))
+        _check_array(state["goal"], (task.goal_dim,), ("goal",))
+        if not isinstance(state["mode"], str) or state["mode"] not in MODES:
+            raise ValueError(f"{_state_key(('mode',))} must be one of {MODES}, got {state['mode']!r}")
+        _check_count(state["steps_since_reset"], ("steps_since_reset",))
+        _check_flag(state["has_reset"], ("has_reset",))
+        _check_generator_state(self.np_random.bit_generator, state["np_random"], ("np_random",))
+        _check_generator_state(self.action_space.np_random.bit_generator, state["action_space_random"],
+                               ("action_space_random",))
+        if task.train_on_target_goals:
+            _check_array(state["train_goals"], np.shape(task.target_goals), ("train_goals",))
+        elif state["train_goals"] is not None:
+            raise ValueError(f"{_state_key(('train_goals',))} must be None: {task.env_id} trains on its "
+                             f"evaluation goals, got {state['train_goals']!r}")
+
     def set_state(self, state: dict) -> None:
+        """Restore a ``get_state``.  The whole state is checked first (``check_state``): a refused
+        state raises ValueError and leaves the env exactly as it was."""
+        self.check_state(state)
         # generators are restored in place: the cores hold references to this one
         self.np_random.bit_generator.state = state["np_random"]
         self.action_space.np_random.bit_generator.state = state["action_space_random"]
@@ -401,7 +456,72 @@ def _mj_physics_state(d) -> tuple:
             d.ctrl.copy(), np.array([d.time]))
 
 
+# ---- validation of get_state dicts: every set_state checks the whole state before it changes
+# anything, so a refused state leaves the env exactly as it was -------------------------------
+def _state_key(path) -> str:
+    """The key path of a nested state entry, as code would index it: state['core']['mj']."""
+    return "state" + "".join(f"[{k!r}]" for k in path)
+
+
+def _check_keys(state, keys, path=()) -> None:
+    """``state`` is a dict holding exactly ``keys``."""
+    if not isinstance(state, dict):
+        raise ValueError(f"{_state_key(path)} must be a dict with keys {sorted(keys)}, got {type(state).__name__}")
+    missing, unknown = set(keys) - set(state), set(state) - set(keys)
+    if missing or unknown:
+        raise ValueError(f"{_state_key(path)} must have the keys {sorted(keys)}; missing {sorted(missing)}, "
+                         f"unknown {sorted(map(str, unknown))}")
+
+
+def _check_array(value, shape, path) -> np.ndarray:
+    """``value`` as an array: numeric (bool, int or float), of ``shape``, all finite."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as e:  # e.g. a ragged nested list
+        raise ValueError(f"{_state_key(path)} is not an array: {e}") from None
+    if arr.dtype.kind not in "biuf":
+        raise ValueError(f"{_state_key(path)} must hold numbers, got dtype {arr.dtype}")
+    if arr.shape != tuple(shape):
+        raise ValueError(f"{_state_key(path)} must have shape {tuple(shape)}, got shape {arr.shape}")
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        raise ValueError(f"{_state_key(path)} holds non-finite values (nan or inf)")
+    return arr
+
+
+def _check_count(value, path) -> int:
+    """A step counter: a non-negative integer (an integral float, e.g. after a JSON round trip, too)."""
+    ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+    ok = ok or (isinstance(value, float) and value.is_integer())
+    if not ok or value < 0:
+        raise ValueError(f"{_state_key(path)} must be a non-negative integer, got {value!r}")
+    return int(value)
+
+
+def _check_flag(value, path) -> bool:
+    if isinstance(value, (bool, np.bool_)) or (isinstance(value, (int, np.integer)) and value in (0, 1)):
+        return bool(value)
+    raise ValueError(f"{_state_key(path)} must be a bool, got {value!r}")
+
+
+def _check_generator_state(bit_generator, value, path) -> None:
+    """A bit generator state that ``bit_generator`` accepts (tried on a throwaway generator)."""
+    try:
+        type(bit_generator)().state = value
+    except (TypeError, ValueError, KeyError) as e:
+        raise ValueError(f"{_state_key(path)} is not a {type(bit_generator).__name__} state: {e}") from None
+
+
 _MJ_ARRAYS = None  # names of MjData's array fields, found once
+
+
+def _mj_array_names(d) -> list:
+    global _MJ_ARRAYS
+    if _MJ_ARRAYS is None:
+        # constraint and island arrays are rebuilt from scratch by every step (their unused tail is
+        # uninitialised arena memory), so they are not part of the state
+        _MJ_ARRAYS = [n for n in dir(d) if not n.startswith(("_", "efc_", "island_", "dof_island", "tendon_efcadr"))
+                      and isinstance(getattr(d, n, None), np.ndarray)]
+    return _MJ_ARRAYS
 
 
 def _mj_get_state(m, d) -> dict:
@@ -411,24 +531,30 @@ def _mj_get_state(m, d) -> dict:
     envs read them (the Fetch observation, the mocap reset before each Fetch action), so a
     recomputation by ``mj_forward`` would continue close to, but not bit-identical with, the
     original."""
-    global _MJ_ARRAYS
-    if _MJ_ARRAYS is None:
-        # constraint and island arrays are rebuilt from scratch by every step (their unused tail is
-        # uninitialised arena memory), so they are not part of the state
-        _MJ_ARRAYS = [n for n in dir(d) if not n.startswith(("_", "efc_", "island_", "dof_island", "tendon_efcadr"))
-                      and isinstance(getattr(d, n, None), np.ndarray)]
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
     state = np.empty(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, d, state, spec)
-    return {"integration": state, "arrays": {n: np.array(getattr(d, n)) for n in _MJ_ARRAYS}}
+    return {"integration": state, "arrays": {n: np.array(getattr(d, n)) for n in _mj_array_names(d)}}
 
 
-def _mj_set_state(m, d, state: dict) -> None:
+def _mj_check_state(m, d, state, path=("mj",)) -> None:
+    """ValueError unless ``state`` is a complete ``_mj_get_state`` of this model: the integration
+    vector and every array at its size, all finite.  (A NaN would not be refused by MuJoCo: its
+    next step resets the simulation silently, and the door would then report success.)"""
+    _check_keys(state, ("integration", "arrays"), path)
+    _check_array(state["integration"], (mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_INTEGRATION),),
+                 path + ("integration",))
+    _check_keys(state["arrays"], _mj_array_names(d), path + ("arrays",))
+    for name, value in state["arrays"].items():
+        _check_array(value, getattr(d, name).shape, path + ("arrays", name))
+
+
+def _mj_apply_state(m, d, state: dict) -> None:
+    """Restore an ``_mj_get_state``; callers check states they did not take themselves first
+    (``_mj_check_state``)."""
     mujoco.mj_setState(m, d, np.asarray(state["integration"], dtype=np.float64), mujoco.mjtState.mjSTATE_INTEGRATION)
     for name, value in state["arrays"].items():
-        target = getattr(d, name)
-        if target.shape == np.shape(value):  # the constraint arrays' sizes vary; each step rebuilds them
-            target[...] = value
+        getattr(d, name)[...] = value
 
 
 class _MjRender:
@@ -607,8 +733,14 @@ class _FetchCore:
     def get_state(self):
         return {"mj": _mj_get_state(self.env.model, self.env.data)}
 
+    def check_state(self, state, path=()):
+        """ValueError naming the bad entry unless ``state`` is a complete ``get_state`` of this core."""
+        _check_keys(state, ("mj",), path)
+        _mj_check_state(self.env.model, self.env.data, state["mj"], path + ("mj",))
+
     def set_state(self, state):
-        _mj_set_state(self.env.model, self.env.data, state["mj"])
+        self.check_state(state)  # all of it before anything changes
+        _mj_apply_state(self.env.model, self.env.data, state["mj"])
 
     def render(self, goal, mode):
         # gymnasium-robotics' render runs mj_forward, which rewrites derived arrays that the next
@@ -616,7 +748,7 @@ class _FetchCore:
         state = _mj_get_state(self.env.model, self.env.data)
         self.env.goal = np.asarray(goal[:3])
         frame = self.env.render()
-        _mj_set_state(self.env.model, self.env.data, state)
+        _mj_apply_state(self.env.model, self.env.data, state)
         return frame
 
     def close(self):
@@ -792,8 +924,14 @@ class PointUMazeCore:
     def get_state(self):
         return {"mj": _mj_get_state(self.model, self.data)}
 
+    def check_state(self, state, path=()):
+        """ValueError naming the bad entry unless ``state`` is a complete ``get_state`` of this core."""
+        _check_keys(state, ("mj",), path)
+        _mj_check_state(self.model, self.data, state["mj"], path + ("mj",))
+
     def set_state(self, state):
-        _mj_set_state(self.model, self.data, state["mj"])
+        self.check_state(state)  # all of it before anything changes
+        _mj_apply_state(self.model, self.data, state["mj"])
 
     def render(self, goal, mode):
         self.model.site("goal").pos[:2] = goal[:2]
@@ -889,7 +1027,15 @@ class TabletopCore:
     def get_state(self):
         return {"hand": self.hand.copy(), "mug": self.mug.copy(), "attached": bool(self.attached)}
 
+    def check_state(self, state, path=()):
+        """ValueError naming the bad entry unless ``state`` is a complete ``get_state`` of this core."""
+        _check_keys(state, ("hand", "mug", "attached"), path)
+        _check_array(state["hand"], (2,), path + ("hand",))
+        _check_array(state["mug"], (2,), path + ("mug",))
+        _check_flag(state["attached"], path + ("attached",))
+
     def set_state(self, state):
+        self.check_state(state)  # all of it before anything changes
         self.hand = np.array(state["hand"], dtype=np.float64)
         self.mug = np.array(state["mug"], dtype=np.float64)
         self.attached = bool(state["attached"])
@@ -997,9 +1143,21 @@ class SawyerDoorCore:
     def get_state(self):
         return {"mj": _mj_get_state(self.env.model, self.env.data), "path_length": int(self.env.curr_path_length)}
 
+    def check_state(self, state, path=()):
+        """ValueError naming the bad entry unless ``state`` is a complete ``get_state`` of this core."""
+        _check_keys(state, ("mj", "path_length"), path)
+        _mj_check_state(self.env.model, self.env.data, state["mj"], path + ("mj",))
+        _check_count(state["path_length"], path + ("path_length",))
+
     def set_state(self, state):
-        _mj_set_state(self.env.model, self.env.data, state["mj"])
-        self.env.curr_path_length = int(state["path_length"])
+        self.check_state(state)  # all of it before anything changes
+        e = self.env
+        # the two model fields that reset_model sets (constants: the door body and the goal site),
+        # so that an env restored before its first reset has the door where the state has it
+        e.model.body("door").pos = e.obj_init_pos
+        e.model.site("goal").pos = _DOOR_GOAL_HANDLE
+        _mj_apply_state(e.model, e.data, state["mj"])
+        e.curr_path_length = int(state["path_length"])
 
     def render(self, goal, mode):
         return self.env.render()
@@ -1157,3 +1315,42 @@ TASKS["SawyerDoorVel"] = Task(env_id="SawyerDoorVel", core=lambda render_mode=No
 ENV_IDS = tuple(env_id for env_id, task in TASKS.items() if task.in_paper)  # the paper's six tasks
 ALL_ENV_IDS = tuple(TASKS)
 ENV_ID_HELP = "the task: " + "; ".join(f"{task.env_id} ({task.description})" for task in TASKS.values())
+
+
+# =============================================================================================
+# gymnasium registration: ``gymnasium.make("ibc/FetchPush-v0")`` after ``import envs_reset_free``
+# =============================================================================================
+GYM_NAMESPACE = "ibc"
+# env id -> (gymnasium id of the reset-free training env, gymnasium id of the evaluation env)
+GYMNASIUM_IDS = {env_id: (f"{GYM_NAMESPACE}/{env_id}-v0", f"{GYM_NAMESPACE}/{env_id}Eval-v0") for env_id in TASKS}
+
+
+def register_gymnasium_envs() -> None:
+    """Register both envs of every task with gymnasium (run at import; a second call, or a second
+    import of this module, registers nothing again).
+
+    ``gymnasium.make`` returns the env itself, with none of the wrappers it adds by default, as
+    each would break the reset-free semantics:
+
+    * no TimeLimit (``max_episode_steps=None``): the training env must not end after an attempt
+      (the scripts decide when an attempt ends, and a reset there is a true reset); both envs
+      already truncate by themselves (the training env at its hard-reset horizon, the evaluation
+      env at its eval horizon), with a step counter that ``get_state`` / ``set_state`` carry and
+      a wrapper's counter would not;
+    * no order enforcing (``order_enforce=False``) and no passive env checker
+      (``disable_env_checker=True``): an env restored with ``set_state`` continues without a
+      reset, which the first refuses and on which the second fails (gymnasium 1.4's checker
+      compares the first step with a reset it has not seen).  The env itself refuses a step
+      before its first reset or restore.
+
+    So the goal interface (``set_goal``, ``compute_reward``, ``get_state``, ``set_state``) is on
+    the env ``gymnasium.make`` returns; ``gymnasium.make(id, disable_env_checker=False)`` still adds
+    the checker for an env that is reset before it steps."""
+    for env_id, ids in GYMNASIUM_IDS.items():
+        for gym_id, maker in zip(ids, ("make_env", "make_eval_env")):
+            if gym_id not in gym.registry:
+                gym.register(id=gym_id, entry_point=f"{__name__}:{maker}", kwargs={"env_id": env_id},
+                             max_episode_steps=None, order_enforce=False, disable_env_checker=True)
+
+
+register_gymnasium_envs()

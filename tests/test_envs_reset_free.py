@@ -1,5 +1,12 @@
 """Correctness of the six reset-free environments and their task table."""
 
+import copy
+import re
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
@@ -545,3 +552,251 @@ def test_every_clip_in_the_table_has_one_format(env_id):
         low, high = np.asarray(clip[0], dtype=float), np.asarray(clip[1], dtype=float)
         assert low.shape == high.shape == (n,)
         assert (low <= high).all()
+
+
+# ---------------------------------------------------------------------------------------------
+# set_state checks the whole state before it changes anything
+# ---------------------------------------------------------------------------------------------
+def _states_equal(a, b) -> bool:
+    if isinstance(a, dict) or isinstance(b, dict):
+        return isinstance(a, dict) and isinstance(b, dict) and a.keys() == b.keys() and all(
+            _states_equal(a[k], b[k]) for k in a)
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.shape(a) == np.shape(b) and np.array_equal(a, b)
+    return type(a) is type(b) and a == b
+
+
+def _spoil(state, path, change):
+    """A deep copy of ``state`` with the entry at ``path`` replaced by ``change(entry)``."""
+    state = copy.deepcopy(state)
+    node = state
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = change(node[path[-1]])
+    return state
+
+
+def _with_nan(a, i=0):
+    a = np.array(a, dtype=np.float64)
+    a.reshape(-1)[i] = np.nan
+    return a
+
+
+def _bad_state_cases(task, state):
+    """(path, change, message regex): each spoils one entry of a valid ``get_state``."""
+    g = task.goal_dim
+    key = lambda path: re.escape("state" + "".join(f"[{k!r}]" for k in path))  # noqa: E731
+    shape = lambda expected, got: re.escape(f"must have shape {expected}, got shape {got}")  # noqa: E731
+    cases = [
+        (("goal",), lambda a: a[:-1], key(("goal",)) + " " + shape((g,), (g - 1,))),
+        (("goal",), lambda a: np.full_like(a, np.inf), key(("goal",)) + " holds non-finite values"),
+        (("mode",), lambda _: "backward", key(("mode",)) + " must be one of"),
+        (("steps_since_reset",), lambda _: -1, key(("steps_since_reset",)) + " must be a non-negative integer"),
+        (("has_reset",), lambda _: "yes", key(("has_reset",)) + " must be a bool"),
+        (("np_random",), lambda _: {"bit_generator": "PCG64", "state": "garbage"}, key(("np_random",)) + " is not a PCG64"),
+        (("action_space_random",), lambda _: None, key(("action_space_random",)) + " is not a PCG64"),
+    ]
+    if task.train_on_target_goals:
+        n = len(task.target_goals)
+        cases.append((("train_goals",), lambda a: a[:, :1], key(("train_goals",)) + " " + shape((n, g), (n, 1))))
+        cases.append((("train_goals",), lambda a: _with_nan(a, 3), key(("train_goals",)) + " holds non-finite"))
+    else:
+        cases.append((("train_goals",), lambda _: np.zeros((2, g)), key(("train_goals",)) + " must be None"))
+    core = state["core"]
+    if "mj" in core:
+        mj, arr = ("core", "mj"), ("core", "mj", "arrays")
+        n_int = core["mj"]["integration"].shape[0]
+        nq, nv = core["mj"]["arrays"]["qpos"].shape[0], core["mj"]["arrays"]["qvel"].shape[0]
+        cases += [
+            # integration vector = (time, qpos, qvel, ...): a NaN position
+            (mj + ("integration",), lambda a: _with_nan(a, 1), key(mj + ("integration",)) + " holds non-finite"),
+            (mj + ("integration",), lambda a: a[:-2],
+             key(mj + ("integration",)) + " " + shape((n_int,), (n_int - 2,))),
+            (arr + ("qpos",), lambda a: _with_nan(a, nq - 1), key(arr + ("qpos",)) + " holds non-finite"),
+            (arr + ("qvel",), lambda a: a[:-1], key(arr + ("qvel",)) + " " + shape((nv,), (nv - 1,))),
+            (arr + ("xpos",), lambda a: a.reshape(-1), key(arr + ("xpos",)) + " must have shape"),
+            (arr + ("qacc",), lambda a: np.full(a.shape, "x"), key(arr + ("qacc",)) + " must hold numbers"),
+            (arr, lambda a: {**a, "no_such_array": np.zeros(3)},
+             key(arr) + r" must have the keys.*unknown \['no_such_array'\]"),
+            (arr, lambda a: {k: v for k, v in a.items() if k != "qvel"},
+             key(arr) + r" must have the keys.*missing \['qvel'\]"),
+        ]
+    else:  # tabletop
+        cases += [
+            (("core", "hand"), lambda a: _with_nan(a, 1), key(("core", "hand")) + " holds non-finite"),
+            (("core", "mug"), lambda a: np.r_[a, 0.0], key(("core", "mug")) + " " + shape((2,), (3,))),
+            (("core", "attached"), lambda _: 0.5, key(("core", "attached")) + " must be a bool"),
+        ]
+    if "path_length" in core:  # the door
+        cases.append((("core", "path_length"), lambda _: float("nan"),
+                      key(("core", "path_length")) + " must be a non-negative integer"))
+    first = next(iter(core))
+    cases.append((("core",), lambda a: {k: v for k, v in a.items() if k != first},
+                  key(("core",)) + rf" must have the keys.*missing \['{first}'\]"))
+    return cases
+
+
+def _trained_a_little(env_id, seed, steps, rollout_seed):
+    env = envs_reset_free.make_env(env_id, seed=seed)
+    env.reset()
+    random_rollout(env, steps, seed=rollout_seed)
+    return env
+
+
+@pytest.mark.parametrize("env_id", ALL)
+def test_set_state_refuses_bad_states_and_changes_nothing(env_id):
+    """Every spoiled entry (wrong shape, NaN or inf, a bad mode, counter, flag, generator state, a
+    missing or unknown key) is refused with a ValueError naming it, by the env and by its core,
+    and the env is left exactly as it was: its state is unchanged and it goes on stepping like an
+    untouched twin.  The spoiled states are built from another env's state, so an entry applied
+    before the refusal would show."""
+    env = _trained_a_little(env_id, seed=5, steps=10, rollout_seed=1)
+    twin = _trained_a_little(env_id, seed=5, steps=10, rollout_seed=1)
+    other = _trained_a_little(env_id, seed=8, steps=17, rollout_seed=2)
+    other.set_goal(other.task.phi_a_of(other.core.observation()), "auxiliary")
+    good = other.get_state()
+    before = env.get_state()
+    assert not _states_equal(before, good)
+    cases = _bad_state_cases(env.task, good)
+    for path, change, message in cases:
+        bad = _spoil(good, path, change)
+        with pytest.raises(ValueError, match=message):
+            env.set_state(bad)
+        assert _states_equal(env.get_state(), before), path
+        if path[0] == "core" and len(path) > 1:  # the core's own set_state checks as well
+            core_message = message.replace(re.escape("['core']"), "", 1)
+            with pytest.raises(ValueError, match=core_message):
+                env.core.set_state(bad["core"])
+            assert _states_equal(env.get_state(), before), path
+    steps = zip(random_rollout(env, 20, seed=3), random_rollout(twin, 20, seed=3))
+    for (oa, ra, ta, tra, ia), (ob, rb, tb, trb, ib) in steps:
+        for k in oa:
+            np.testing.assert_array_equal(oa[k], ob[k])
+        assert (ra, ta, tra, ia) == (rb, tb, trb, ib)
+    # the unspoiled state is accepted
+    env.set_state(good)
+    assert _states_equal(env.get_state(), other.get_state())
+
+
+def test_set_state_into_a_fresh_env_continues_bit_identically():
+    """An env restored before it was ever reset (a resumed run's eval env, or one from
+    gymnasium.make) continues exactly as the original: the state carries everything, including
+    what the door's reset puts into the model (the door body and the goal site)."""
+    for env_id in ALL:
+        for make in (envs_reset_free.make_env, envs_reset_free.make_eval_env):
+            a = make(env_id, seed=1)
+            a.reset()
+            random_rollout(a, 25, seed=0)
+            b = make(env_id, seed=7)
+            b.set_state(a.get_state())
+            for (oa, *ra), (ob, *rb) in zip(random_rollout(a, 40, seed=1), random_rollout(b, 40, seed=1)):
+                for k in oa:
+                    np.testing.assert_array_equal(oa[k], ob[k], err_msg=f"{env_id} {make.__name__} {k}")
+                assert ra == rb
+
+
+# ---------------------------------------------------------------------------------------------
+# compute_reward refuses goals of another dimension
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id", ALL)
+def test_compute_reward_refuses_goals_of_another_dimension(env_id):
+    env = envs_reset_free.make_env(env_id)
+    env.reset()
+    task = env.task
+    g = task.goal_dim
+    ok = np.zeros(g)
+    # (1,) and (5, 1) would broadcast against any goal; (g - 1,) and (g + 1,) would not
+    for bad in (np.zeros(1), np.zeros((5, 1)), np.zeros(g - 1), np.zeros(g + 1), np.zeros((5, g + 1)), np.float64(0.0)):
+        for name, args in (("achieved_goal", (bad, ok)), ("desired_goal", (ok, bad))):
+            message = rf"{name} of {env_id} must have goal dimension {g} .*got shape {re.escape(str(np.shape(bad)))}"
+            with pytest.raises(ValueError, match=message):
+                env.compute_reward(*args, {"mode": "forward"})
+            with pytest.raises(ValueError, match=message):
+                task.compute_reward(*args, "auxiliary")
+    # batched goals keep working: any leading dims, broadcast against one goal or a batch
+    rng = np.random.default_rng(0)
+    achieved = rng.normal(scale=task.threshold_f, size=(3, 4, g))
+    for mode in envs_reset_free.MODES:
+        expected = np.array([[0.0 if np.linalg.norm(a) <= task.threshold(mode) else -1.0 for a in row] for row in achieved])
+        np.testing.assert_array_equal(env.compute_reward(achieved, ok, {"mode": mode}), expected)
+        np.testing.assert_array_equal(env.compute_reward(achieved, np.zeros((3, 4, g)), {"mode": mode}), expected)
+        np.testing.assert_array_equal(task.compute_reward(achieved.reshape(12, g), np.zeros((12, g)), mode),
+                                      expected.reshape(12))
+
+
+# ---------------------------------------------------------------------------------------------
+# gymnasium registration
+# ---------------------------------------------------------------------------------------------
+GYM_IDS = [f"ibc/{env_id}{kind}-v0" for env_id in ALL for kind in ("", "Eval")]
+
+
+def test_every_task_is_registered_under_the_ibc_namespace():
+    assert set(envs_reset_free.GYMNASIUM_IDS) == set(ALL)
+    for env_id, (train_id, eval_id) in envs_reset_free.GYMNASIUM_IDS.items():
+        assert (train_id, eval_id) == (f"ibc/{env_id}-v0", f"ibc/{env_id}Eval-v0")
+    assert sorted(i for i in gym.registry if i.startswith("ibc/")) == sorted(GYM_IDS)
+    # the module docstring lists exactly the registered ids
+    assert sorted(re.findall(r"ibc/\w+-v0", envs_reset_free.__doc__)) == sorted(GYM_IDS)
+
+
+@pytest.mark.parametrize("env_id", ALL)
+def test_gymnasium_make_passes_check_env(env_id):
+    for gym_id, episodic in ((f"ibc/{env_id}-v0", False), (f"ibc/{env_id}Eval-v0", True)):
+        env = gym.make(gym_id)
+        check_env(env, skip_render_check=True)  # rendering: test_gymnasium_make_renders_and_passes_the_full_check
+        assert isinstance(env, envs_reset_free.ResetFreeGoalEnv) and env.task is envs_reset_free.TASKS[env_id]
+        assert env.episodic is episodic and env.spec.id == gym_id
+        env.close()
+
+
+@pytest.mark.parametrize("gym_id", ["ibc/PointUMaze-v0", "ibc/TabletopManipulationEval-v0"])
+def test_gymnasium_make_renders_and_passes_the_full_check(gym_id):
+    """check_env with its render check: gymnasium.make passes render_mode through."""
+    env = gym.make(gym_id)
+    check_env(env)
+    env.close()
+    env = gym.make(gym_id, render_mode="rgb_array")
+    env.reset()
+    assert env.render().shape == (envs_reset_free.RENDER_SIZE, envs_reset_free.RENDER_SIZE, 3)
+    env.close()
+
+
+def test_gymnasium_make_keeps_the_reset_free_semantics():
+    """No wrapper (no TimeLimit, order enforcing or env checker): a made env restored with
+    set_state continues without a reset, step for step like make_env's, and never ends an attempt
+    by itself; keyword arguments reach make_env / make_eval_env."""
+    env = gym.make("ibc/PointUMaze-v0", seed=4)
+    assert env is env.unwrapped and env.spec.max_episode_steps is None
+    twin = _trained_a_little("PointUMaze", seed=4, steps=10, rollout_seed=0)
+    env.set_state(twin.get_state())
+    task = envs_reset_free.TASKS["PointUMaze"]
+    n = 2 * max(task.attempt_length, task.eval_horizon) + 5
+    for (oa, ra, ta, tra, _), (ob, rb, tb, trb, _) in zip(random_rollout(env, n, seed=1), random_rollout(twin, n, seed=1)):
+        np.testing.assert_array_equal(oa["observation"], ob["observation"])
+        assert (ra, ta, tra) == (rb, tb, trb) and not ta and not tra
+    env = gym.make("ibc/PointUMaze-v0", hard_reset_horizon=7)
+    env.reset()
+    assert [tr for *_, tr, _ in random_rollout(env, 7)] == [False] * 6 + [True]
+    ev = gym.make("ibc/PointUMazeEval-v0", seed=2)
+    assert ev.spec.max_episode_steps is None and ev.unwrapped.max_episode_steps == task.eval_horizon
+    ev.reset()
+    flags = [tr for *_, tr, _ in random_rollout(ev, task.eval_horizon)]
+    assert flags == [False] * (task.eval_horizon - 1) + [True]
+
+
+def test_gymnasium_registration_is_idempotent():
+    specs = {gym_id: gym.registry[gym_id] for gym_id in GYM_IDS}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # gymnasium warns when an id is registered again
+        envs_reset_free.register_gymnasium_envs()
+    assert all(gym.registry[gym_id] is spec for gym_id, spec in specs.items())
+    # a second import of the module (a reload) registers nothing again either
+    code = ("import importlib, warnings, envs_reset_free, gymnasium as gym\n"
+            "spec = gym.registry['ibc/FetchPush-v0']\n"
+            "with warnings.catch_warnings(record=True) as w:\n"
+            "    warnings.simplefilter('always')\n"
+            "    importlib.reload(envs_reset_free)\n"
+            "assert not [x for x in w if 'ibc/' in str(x.message)], [str(x.message) for x in w]\n"
+            "assert gym.registry['ibc/FetchPush-v0'] is spec\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 0, out.stderr[-2000:]
