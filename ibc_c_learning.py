@@ -4,7 +4,10 @@
 # classification and never see the environment reward; success thresholds are used only by the
 # switching rule and for reporting.  CleanRL-style single file, repeated from
 # ibc_sac_continuous.py on purpose: Args -> networks and the agent -> replay -> curriculum ->
-# evaluation -> train(), the loop of Algorithm 1; then speed machinery and bookkeeping.
+# evaluation -> train(), the loop of Algorithm 1, with plain C-learning, plain twin classifiers
+# and the plain value pass; then speed machinery (the fused twin classifiers and the pruned value
+# pass, faster forms of that plain code, tested equal to it and used by default; --bf16) and
+# the flag checks.  The bookkeeping (logs, signals, checkpoints) is in run_bookkeeping.py.
 #
 #   python ibc_c_learning.py --env-id FetchReach                 # the paper's variant (no curriculum)
 #   python ibc_c_learning.py --env-id FetchReach --curriculum    # with the bidirectional curriculum
@@ -16,6 +19,7 @@ import math
 import os
 import random
 import time
+import types
 from dataclasses import dataclass
 from typing import Annotated, Literal, Optional
 
@@ -104,6 +108,8 @@ class Args:
     """no gradient updates before this global step"""
     bf16: bool = False
     """if toggled, run the network matmuls under bfloat16 autocast (fast on CPUs with AMX)"""
+    fused_critic: bool = True
+    """run the two classifiers as one batched ensemble: the same function, faster; --no-fused-critic: two plain MLPs"""
 
     # ---- bidirectional curriculum (Section 4.2), off by default here --------------------------
     curriculum: bool = False
@@ -155,33 +161,23 @@ def glorot_init(module):
     if isinstance(module, nn.Linear):
         nn.init.xavier_uniform_(module.weight)
         nn.init.zeros_(module.bias)
-    elif isinstance(module, EnsembleLinear):
-        with torch.no_grad():
-            for e in range(module.weight.shape[0]):
-                nn.init.xavier_uniform_(module.weight[e])
-            module.bias.zero_()
 
 
 class Classifier(nn.Module):
-    """Twin classifiers C_k(s, a, g) = sigmoid(logit_k), two MLPs on [x, a] run side by side as
-    one ensemble (EnsembleLinear, in the speed machinery near the end of the file).  Returns
-    logits (num_c, B): everything downstream works in logit space, which is numerically stable."""
+    """Twin classifiers C_k(s, a, g) = sigmoid(logit_k), k = 1, 2, two independent MLPs on
+    [x, a].  Returns the logits stacked, (2, B): everything downstream works in logit space,
+    which is numerically stable.  (By default the runs use FusedClassifier, the same function with
+    both MLPs as one batched ensemble: speed machinery, below train().)"""
 
-    def __init__(self, in_dim, act_dim, hidden_dim, depth, num_c=2):
+    def __init__(self, in_dim, act_dim, hidden_dim, depth):
         super().__init__()
-        self.num_c = num_c
-        dims = [in_dim + act_dim] + [hidden_dim] * depth + [1]
-        self.layers = nn.ModuleList(EnsembleLinear(num_c, a, b) for a, b in zip(dims[:-1], dims[1:]))
+        self.c1 = mlp(in_dim + act_dim, hidden_dim, depth, 1)
+        self.c2 = mlp(in_dim + act_dim, hidden_dim, depth, 1)
         self.apply(glorot_init)
 
     def forward(self, x, action):
         h = torch.cat([x, action], dim=-1)
-        h = h.unsqueeze(0).expand(self.num_c, *h.shape)
-        for i, layer in enumerate(self.layers):
-            h = layer(h)
-            if i < len(self.layers) - 1:
-                h = F.relu(h)
-        return h.squeeze(-1)
+        return torch.stack([self.c1(h).squeeze(-1), self.c2(h).squeeze(-1)])
 
 
 class Actor(nn.Module):
@@ -206,7 +202,6 @@ class Actor(nn.Module):
 
     def sample(self, x):
         mu, log_std = self(x)
-        mu, log_std = mu.float(), log_std.float()
         return self.squash(mu, log_std, torch.randn_like(mu))
 
 
@@ -238,24 +233,21 @@ class CLearningAgent:
     def __init__(self, in_dim, act_dim, args: Args, device):
         self.args, self.device = args, device
         self.actor = Actor(in_dim, act_dim, args.actor_hidden_dim, args.actor_hidden_depth).to(device)
-        self.critic = Classifier(in_dim, act_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
-        self.critic_target = Classifier(in_dim, act_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
+        classifier = FusedClassifier if args.fused_critic else Classifier  # the same function, the fused one faster
+        self.critic = classifier(in_dim, act_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
+        self.critic_target = classifier(in_dim, act_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
+        if args.bf16:  # --bf16: every forward of the three networks under bfloat16 autocast, outputs in float32
+            run_in_bf16(self.actor, self.critic, self.critic_target)
         adam = dict(lr=args.learning_rate, eps=1e-8, fused=True)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), **adam)
         self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), **adam)
         self.num_updates = 0
 
-    def mixed_precision(self):
-        """bf16 autocast of the network matmuls with --bf16 (fast on CPUs with AMX or avx512_bf16), else a no-op."""
-        return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.args.bf16)
-
     @torch.no_grad()
     def act(self, x: np.ndarray, deterministic: bool) -> np.ndarray:
-        with self.mixed_precision():
-            mu, log_std = self.actor(torch.as_tensor(x, dtype=torch.float32, device=self.device).unsqueeze(0))
-        mu, log_std = mu.float(), log_std.float()
+        mu, log_std = self.actor(torch.as_tensor(x, dtype=torch.float32, device=self.device).unsqueeze(0))
         a = torch.tanh(mu) if deterministic else Actor.squash(mu, log_std, torch.randn_like(mu))[0]
         a = a.clamp(-1.0, 1.0)[0].cpu().numpy()
         if not np.isfinite(a).all():
@@ -265,11 +257,10 @@ class CLearningAgent:
     def critic_loss(self, batch):
         x, a, x_next = (torch.as_tensor(batch[k], dtype=torch.float32, device=self.device)
                         for k in ("x", "action", "x_next"))
-        with torch.no_grad(), self.mixed_precision():
+        with torch.no_grad():
             a_next, _ = self.actor.sample(x_next)  # a' ~ pi(. | s', g) from the current actor
-            target_logits = self.critic_target(x_next, a_next).float()
-        with self.mixed_precision():
-            logits = self.critic(x, a).float()
+            target_logits = self.critic_target(x_next, a_next)
+        logits = self.critic(x, a)
         loss, w = c_learning_critic_loss(logits, target_logits, batch["n_next"], self.args.gamma, self.args.w_clipping)
         return loss, logits, w
 
@@ -284,9 +275,8 @@ class CLearningAgent:
         # 2. actor step on all rows, through the just-updated online classifiers; no entropy term
         if global_step % args.actor_update_frequency == 0 or self.num_updates == 0:
             x = torch.as_tensor(batch["x"], dtype=torch.float32, device=self.device)
-            with self.mixed_precision():
-                a_pi, logp = self.actor.sample(x)
-                min_logit = self.critic(x, a_pi).float().min(dim=0).values
+            a_pi, logp = self.actor.sample(x)
+            min_logit = self.critic(x, a_pi).min(dim=0).values
             objective = torch.sigmoid(min_logit) if args.actor_loss == "C" else F.logsigmoid(min_logit)
             actor_loss = -objective.mean()
             self.actor_optimizer.zero_grad(set_to_none=True)
@@ -485,82 +475,24 @@ def curriculum_cost(task, states, mask, values, target_inits, target_goals, c, v
     return c * init_dist + forward_term, t_star
 
 
-def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_min, needed=None, exhaustive=False):
-    """V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can change the matching of Eq. (hgg), and
-    ``v_min`` elsewhere (``exhaustive=True``: everywhere, the reference the reductions are tested
-    against).  ``init_cost`` (N, K) is Eq. (hgg_cost)'s weighted initial-state term; ``needed``
-    is how many rows of each target's column the matching can use (K when every trajectory is
-    one row; None: all).  The value term -value_scale * V lies in [0, B], B = -value_scale *
-    v_min, so every cost w_ij lies in [lower_ij, lower_ij + B], lower_ij = init_cost_ij + min_t
-    d_tj.  Three exact reductions:
-
-    * V depends on t only through phi_f(s_t) (through ``value_fn.goal_of(s_t)`` where a value
-      function reads more of the state): a run of states with the same goal coordinates (a
-      block or a door that did not move) is valued once.
-    * An optimal matching gives target j one of its ``needed`` cheapest rows: with a dearer one,
-      one of those would be free, and moving j to it would lower the total.  A pair whose lower
-      bound exceeds an upper bound on that needed-th cheapest cost never enters the matching.
-      The bound starts at lower + B and tightens once each pair's closest state is valued.
-    * In a pair that can enter it, a state whose distance exceeds the smallest cost term found
-      so far can never be the argmin of min_t.
-
-    Skipped states get ``v_min``, which can only raise costs that never enter the matching: the
-    total cost equals the full pass's, and so do the chosen (trajectory, t*) pairs when the
-    optimal matching is unique.  With sampled actions the skipped states still never enter the
-    matching, but a run of k equal goals now gets one estimate of V where the full pass drew k
-    and kept the most optimistic: unbiased instead of biased upwards, so costs are not
-    identical in distribution to the full pass's.  Returns the values (N, T) and the number of
-    states valued."""
-    n, t_max = mask.shape
-    if exhaustive:
-        values = np.full(mask.shape, float(v_min))
-        values[mask] = value_fn(states[:, 0], states, mask)
-        check_finite({"values": values}, "curriculum")
-        return values, int(mask.sum())
-    goals = getattr(value_fn, "goal_of", task.phi_f_of)(states)  # what V reads of s_t (phi_f, or all of it)
-    new_goal = np.ones(mask.shape, dtype=bool)
-    new_goal[:, 1:] = np.any(goals[:, 1:] != goals[:, :-1], axis=-1)
-    new_goal &= mask
-    run = np.cumsum(new_goal.ravel()).reshape(mask.shape) - 1  # run of equal goals -> one id
-    run_value = np.zeros(int(new_goal.sum()))
-    done = np.zeros(len(run_value), dtype=bool)
-    heads = np.flatnonzero(new_goal.ravel())  # the first state of every run, row-major
-
-    def value(selected):
-        todo = np.unique(run[selected])
-        todo = todo[~done[todo]]
-        if len(todo):
-            first = np.zeros(n * t_max, dtype=bool)
-            first[heads[todo]] = True
-            run_value[todo] = value_fn(states[:, 0], states, first.reshape(mask.shape))  # one batched pass
-            done[todo] = True
-            check_finite({"values": run_value[todo]}, "curriculum")
-
-    d = np.where(mask[:, :, None], dist, np.inf)
-    closest = d.argmin(axis=1)  # (N, K)
-    lower = init_cost + np.take_along_axis(d, closest[:, None, :], axis=1)[:, 0]  # the cost if V were 0
-    live = np.ones(lower.shape, dtype=bool)  # pairs (i, j) that can enter the matching
-
-    def keep_the_cheapest(upper):
-        if needed is not None and needed < n:
-            live[:] &= lower <= np.partition(np.where(live, upper, np.inf), needed - 1, axis=0)[needed - 1]
-
-    keep_the_cheapest(lower - value_scale * v_min)
-    at_closest = np.zeros(mask.shape, dtype=bool)
-    at_closest[np.nonzero(live)[0], closest[live]] = True
-    value(at_closest)
-    known = done[run] & mask
-    term = np.where(known[:, :, None], d - value_scale * run_value[run][:, :, None], np.inf)
-    bound = term.min(axis=1)  # (N, K): min_t of the cost term is at most this
-    keep_the_cheapest(init_cost + bound)
-    value(mask & ~known & ((d <= bound[:, None, :]) & live[:, None, :]).any(axis=2))
-    return np.where(mask & done[run], run_value[run], v_min), int(done.sum())
+def values_at_every_state(states, mask, value_fn, v_min):
+    """V^{pi_f}(s_0^i, phi_f(s_t^i)) of Eq. (value_ftn) at every pool state, in one batched pass:
+    the values V_it of Eq. (hgg_cost), (N, T), with ``v_min`` at the padding."""
+    values = np.full(mask.shape, float(v_min))
+    values[mask] = value_fn(states[:, 0], states, mask)
+    check_finite({"values": values}, "curriculum")
+    return values
 
 
 def match_curriculum(task, states, mask, value_fn, target_inits, target_goals, c, value_scale, v_min,
                      method="mcmf", exhaustive=False):
     """Eq. (hgg): the K pool states, one per target, that minimise the total cost of Eq.
     (hgg_cost) under Eq. (with_constraint) (each trajectory supplies at most one state).
+
+    The cost reads V at every pool state (``values_at_every_state``, ``exhaustive=True``).  By
+    default the same matching is computed through ``pool_values`` (speed machinery, below
+    train()), which values only the states that can enter it and gives the others ``v_min``: the
+    same total cost, and the same chosen states when the optimal matching is unique.
 
     With fewer distinct trajectories than targets the matching is infeasible; the pool is then
     repeated, but only as often as needed (ceil(K / N) copies).  Returns the chosen trajectory
@@ -569,8 +501,11 @@ def match_curriculum(task, states, mask, value_fn, target_inits, target_goals, c
     copies = max(1, math.ceil(k / n))
     dist = goal_distances(task, states, target_goals)
     init_dist = initial_state_distances(task, states, target_inits)
-    values, n_valued = pool_values(task, states, mask, value_fn, dist, c * init_dist, value_scale, v_min,
-                                   needed=k if copies == 1 else None, exhaustive=exhaustive)
+    if exhaustive:
+        values, n_valued = values_at_every_state(states, mask, value_fn, v_min), int(mask.sum())
+    else:
+        values, n_valued = pool_values(task, states, mask, value_fn, dist, c * init_dist, value_scale, v_min,
+                                       needed=k if copies == 1 else None)
     cost, t_star = curriculum_cost(task, states, mask, values, target_inits, target_goals, c, value_scale, dist, init_dist)
     row_traj = np.tile(np.arange(n), copies)
     rows = min_cost_matching(cost[row_traj], method=method)
@@ -705,13 +640,10 @@ def make_value_fn(agent: CLearningAgent, task, num_samples, gamma, goal_of, chun
         out = np.empty(len(x))
         for a in range(0, len(x), chunk):
             xb = torch.as_tensor(x[a:a + chunk], dtype=torch.float32, device=agent.device)
-            with agent.mixed_precision():
-                mu, log_std = agent.actor(xb)
-            mu, log_std = mu.float(), log_std.float()
+            mu, log_std = agent.actor(xb)
             eps = torch.randn((num_samples,) + mu.shape, device=agent.device)
             act, _ = Actor.squash(mu, log_std, eps)  # (M, B, A)
-            with agent.mixed_precision():
-                logit = logits_for_many_actions(agent.critic, xb, act).float().min(dim=0).values  # (M, B)
+            logit = logits_for_many_actions(agent.critic, xb, act).min(dim=0).values  # (M, B)
             classifier = torch.sigmoid(logit).mean(0)
             out[a:a + chunk] = (-(1.0 - classifier) / (1.0 - gamma)).cpu().numpy()
         return out
@@ -925,8 +857,12 @@ def train(args: Args, env=None, eval_env=None):
 
 
 # =============================================================================================
-# Speed machinery (skip on a first read): the twin networks as one fused ensemble
+# Speed machinery (skip on a first read): the fused twin classifiers, bf16 autocast, the pruned value pass
 # =============================================================================================
+# Each piece is a default (or --bf16) because it is faster, and each computes what the plain form
+# above computes: the tests compare them.
+#
+# ---- the twin classifiers as one fused ensemble (--fused-critic, the default) -----------------
 # The same fused form as ibc_sac_continuous.py's twin Q, for the reason measured there: on a
 # 2-core CPU at the paper's sizes, an update with both heads as one batched matmul per layer is
 # 3-8 % faster in fp32 and 23-25 % faster under --bf16 than with two separate nn.Sequential heads.
@@ -942,20 +878,145 @@ class EnsembleLinear(nn.Module):
         return torch.baddbmm(self.bias, x, self.weight)
 
 
+class FusedClassifier(nn.Module):
+    """Classifier's function: the two MLPs on [x, a] run side by side as one ensemble, one
+    batched matmul per layer.  Classifier k's layer l is ``layers[l].weight[k]`` (an nn.Linear
+    weight transposed) and ``layers[l].bias[k]``; forward returns the logits stacked, (num_c, B)."""
+
+    def __init__(self, in_dim, act_dim, hidden_dim, depth, num_c=2):
+        super().__init__()
+        self.num_c = num_c
+        dims = [in_dim + act_dim] + [hidden_dim] * depth + [1]
+        self.layers = nn.ModuleList(EnsembleLinear(num_c, a, b) for a, b in zip(dims[:-1], dims[1:]))
+        self.apply(self.init_weights)
+
+    @staticmethod
+    def init_weights(module):
+        """glorot_init, and an EnsembleLinear member by member."""
+        if isinstance(module, EnsembleLinear):
+            with torch.no_grad():
+                for e in range(module.weight.shape[0]):
+                    nn.init.xavier_uniform_(module.weight[e])
+                module.bias.zero_()
+        else:
+            glorot_init(module)
+
+    def forward(self, x, action):
+        h = torch.cat([x, action], dim=-1)
+        h = h.unsqueeze(0).expand(self.num_c, *h.shape)
+        for i, layer in enumerate(self.layers):
+            h = layer(h)
+            if i < len(self.layers) - 1:
+                h = F.relu(h)
+        return h.squeeze(-1)
+
+
+# ---- --bf16: the networks' forwards under bfloat16 autocast -----------------------------------
+def run_in_bf16(*nets):
+    """Make each network's forward run under bfloat16 autocast (its matmuls in bf16: fast on CPUs
+    with AMX or avx512_bf16) and return float32, so that the code around it reads as in fp32.
+    Only these instances' forward changes (call it after .to(device)); parameters, state_dict
+    keys and optimizers stay as they are.  ``runs_in_bf16`` tells the many-actions value pass,
+    which bypasses forward, to autocast too."""
+    for net in nets:
+        net.forward = types.MethodType(forward_in_bf16, net)
+        net.runs_in_bf16 = True
+
+
+def forward_in_bf16(net, *inputs):
+    with torch.autocast(device_type=next(net.parameters()).device.type, dtype=torch.bfloat16):
+        out = type(net).forward(net, *inputs)
+    return out.float() if isinstance(out, torch.Tensor) else tuple(o.float() for o in out)
+
+
+# ---- the curriculum's value pass: many actions per state, and only the states that matter ------
 def logits_for_many_actions(classifier, x, actions):
-    """Logits for M actions per state, actions (M, B, A) -> (num_c, M, B); the state part of
-    the first layer runs once per state (the curriculum's value pass)."""
-    first = classifier.layers[0]
-    n_x = x.shape[-1]
-    h_state = torch.baddbmm(first.bias, x.unsqueeze(0).expand(classifier.num_c, *x.shape), first.weight[:, :n_x])
+    """Logits for M actions per state, actions (M, B, A) -> (2, M, B), float32: what
+    make_value_fn averages.  A FusedClassifier runs the state part of its first layer once per
+    state, under bf16 autocast when its forward runs in bf16; any other classifier runs its
+    forward once on all M x B (state, action) pairs."""
     m, b, a = actions.shape
-    h_action = torch.bmm(actions.reshape(1, m * b, a).expand(classifier.num_c, m * b, a), first.weight[:, n_x:])
-    h = F.relu(h_action.view(classifier.num_c, m, b, -1) + h_state.unsqueeze(1)).view(classifier.num_c, m * b, -1)
-    for i, layer in enumerate(classifier.layers[1:]):
-        h = layer(h)
-        if i < len(classifier.layers) - 2:
-            h = F.relu(h)
-    return h.view(classifier.num_c, m, b)
+    if not isinstance(classifier, FusedClassifier):
+        return classifier(x.expand(m, *x.shape).reshape(m * b, -1), actions.reshape(m * b, a)).view(-1, m, b)
+    with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16,
+                        enabled=getattr(classifier, "runs_in_bf16", False)):
+        first = classifier.layers[0]
+        n_x = x.shape[-1]
+        h_state = torch.baddbmm(first.bias, x.unsqueeze(0).expand(classifier.num_c, *x.shape), first.weight[:, :n_x])
+        h_action = torch.bmm(actions.reshape(1, m * b, a).expand(classifier.num_c, m * b, a), first.weight[:, n_x:])
+        h = F.relu(h_action.view(classifier.num_c, m, b, -1) + h_state.unsqueeze(1)).view(classifier.num_c, m * b, -1)
+        for i, layer in enumerate(classifier.layers[1:]):
+            h = layer(h)
+            if i < len(classifier.layers) - 2:
+                h = F.relu(h)
+    return h.view(classifier.num_c, m, b).float()
+
+
+def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_min, needed=None):
+    """match_curriculum's default value pass: V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can
+    change the matching of Eq. (hgg), and ``v_min`` elsewhere (``values_at_every_state``:
+    everywhere, the reference the reductions are tested against).  ``init_cost`` (N, K) is Eq.
+    (hgg_cost)'s weighted initial-state term; ``needed`` is how many rows of each target's column
+    the matching can use (K when every trajectory is one row; None: all).  The value term
+    -value_scale * V lies in [0, B], B = -value_scale * v_min, so every cost w_ij lies in
+    [lower_ij, lower_ij + B], lower_ij = init_cost_ij + min_t d_tj.  Three exact reductions:
+
+    * V depends on t only through phi_f(s_t) (through ``value_fn.goal_of(s_t)`` where a value
+      function reads more of the state): a run of states with the same goal coordinates (a
+      block or a door that did not move) is valued once.
+    * An optimal matching gives target j one of its ``needed`` cheapest rows: with a dearer one,
+      one of those would be free, and moving j to it would lower the total.  A pair whose lower
+      bound exceeds an upper bound on that needed-th cheapest cost never enters the matching.
+      The bound starts at lower + B and tightens once each pair's closest state is valued.
+    * In a pair that can enter it, a state whose distance exceeds the smallest cost term found
+      so far can never be the argmin of min_t.
+
+    Skipped states get ``v_min``, which can only raise costs that never enter the matching: the
+    total cost equals the full pass's, and so do the chosen (trajectory, t*) pairs when the
+    optimal matching is unique.  With sampled actions the skipped states still never enter the
+    matching, but a run of k equal goals now gets one estimate of V where the full pass drew k
+    and kept the most optimistic: unbiased instead of biased upwards, so costs are not
+    identical in distribution to the full pass's.  Returns the values (N, T) and the number of
+    states valued."""
+    n, t_max = mask.shape
+    goals = getattr(value_fn, "goal_of", task.phi_f_of)(states)  # what V reads of s_t (phi_f, or all of it)
+    new_goal = np.ones(mask.shape, dtype=bool)
+    new_goal[:, 1:] = np.any(goals[:, 1:] != goals[:, :-1], axis=-1)
+    new_goal &= mask
+    run = np.cumsum(new_goal.ravel()).reshape(mask.shape) - 1  # run of equal goals -> one id
+    run_value = np.zeros(int(new_goal.sum()))
+    done = np.zeros(len(run_value), dtype=bool)
+    heads = np.flatnonzero(new_goal.ravel())  # the first state of every run, row-major
+
+    def value(selected):
+        todo = np.unique(run[selected])
+        todo = todo[~done[todo]]
+        if len(todo):
+            first = np.zeros(n * t_max, dtype=bool)
+            first[heads[todo]] = True
+            run_value[todo] = value_fn(states[:, 0], states, first.reshape(mask.shape))  # one batched pass
+            done[todo] = True
+            check_finite({"values": run_value[todo]}, "curriculum")
+
+    d = np.where(mask[:, :, None], dist, np.inf)
+    closest = d.argmin(axis=1)  # (N, K)
+    lower = init_cost + np.take_along_axis(d, closest[:, None, :], axis=1)[:, 0]  # the cost if V were 0
+    live = np.ones(lower.shape, dtype=bool)  # pairs (i, j) that can enter the matching
+
+    def keep_the_cheapest(upper):
+        if needed is not None and needed < n:
+            live[:] &= lower <= np.partition(np.where(live, upper, np.inf), needed - 1, axis=0)[needed - 1]
+
+    keep_the_cheapest(lower - value_scale * v_min)
+    at_closest = np.zeros(mask.shape, dtype=bool)
+    at_closest[np.nonzero(live)[0], closest[live]] = True
+    value(at_closest)
+    known = done[run] & mask
+    term = np.where(known[:, :, None], d - value_scale * run_value[run][:, :, None], np.inf)
+    bound = term.min(axis=1)  # (N, K): min_t of the cost term is at most this
+    keep_the_cheapest(init_cost + bound)
+    value(mask & ~known & ((d <= bound[:, None, :]) & live[:, None, :]).any(axis=2))
+    return np.where(mask & done[run], run_value[run], v_min), int(done.sum())
 
 
 # =============================================================================================

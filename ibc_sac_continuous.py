@@ -1,8 +1,11 @@
 # IBC: Demonstration-free Autonomous RL via Implicit and Bidirectional Curriculum
 # (Kim, Cho & Kim, ICML 2023), with SAC + HER agents.  CleanRL-style single file: read it top to
 # bottom next to the paper -- Args -> networks and the SAC agent -> HER buffer -> curriculum ->
-# evaluation -> train(), the non-episodic loop of Algorithm 1.  What follows train() is speed
-# machinery and bookkeeping (logs, signals, checkpoints, flag checks): skip it on a first read.
+# evaluation -> train(), the non-episodic loop of Algorithm 1: plain SAC, a plain twin Q, the
+# plain value pass.  What follows train() is speed machinery (the fused twin Q and the pruned
+# value pass, faster forms of that plain code, tested equal to it and used by default; --bf16)
+# and the flag checks: skip it on a first read.  The bookkeeping (logs, signals, checkpoints) is
+# in run_bookkeeping.py.
 #
 #   python ibc_sac_continuous.py --env-id FetchPush                    # IBC
 #   python ibc_sac_continuous.py --env-id FetchPush --no-curriculum    # IBC w/o bidirectional curriculum
@@ -17,6 +20,7 @@ import math
 import os
 import random
 import time
+import types
 from dataclasses import dataclass
 from typing import Annotated, Literal, Optional
 
@@ -107,6 +111,8 @@ class Args:
     """HER 'future' ratio k: a fraction k/(k+1) of every batch is relabelled"""
     bf16: bool = False
     """if toggled, run the network matmuls under bfloat16 autocast (fast on CPUs with AMX)"""
+    fused_critic: bool = True
+    """run the two Q heads as one batched ensemble: the same function, faster; --no-fused-critic: two plain MLPs"""
 
     # ---- bidirectional curriculum (Section 4.2) ---------------------------------------------
     curriculum_pool_size: int = 1000
@@ -158,37 +164,23 @@ def orthogonal_init(module):
     if isinstance(module, nn.Linear):
         nn.init.orthogonal_(module.weight)
         nn.init.zeros_(module.bias)
-    elif isinstance(module, EnsembleLinear):
-        with torch.no_grad():
-            for e in range(module.weight.shape[0]):  # member e is (in, out): an nn.Linear weight transposed
-                w = torch.empty(module.weight.shape[2], module.weight.shape[1])
-                nn.init.orthogonal_(w)
-                module.weight[e].copy_(w.T)
-            module.bias.zero_()
 
 
 class Critic(nn.Module):
-    """Twin Q: a shared trunk, then the two Q heads Q1, Q2 (each an MLP on [trunk(x), a]).  The
-    heads run side by side as one ensemble, one batched matmul per layer (EnsembleLinear, in the
-    speed machinery near the end of the file); forward returns (Q1, Q2) stacked, shape (2, B)."""
+    """Twin Q: a shared trunk, then two independent Q heads Q1, Q2, each an MLP on [trunk(x), a].
+    forward returns (Q1, Q2) stacked, shape (2, B).  (By default the runs use FusedCritic, the
+    same function with both heads as one batched ensemble: speed machinery, below train().)"""
 
-    def __init__(self, in_dim, act_dim, trunk_dim, hidden_dim, depth, num_q=2):
+    def __init__(self, in_dim, act_dim, trunk_dim, hidden_dim, depth):
         super().__init__()
-        self.num_q = num_q
         self.trunk = nn.Sequential(nn.Linear(in_dim, trunk_dim), nn.LayerNorm(trunk_dim), nn.Tanh())
-        dims = [trunk_dim + act_dim] + [hidden_dim] * depth + [1]
-        self.heads = nn.ModuleList(EnsembleLinear(num_q, a, b) for a, b in zip(dims[:-1], dims[1:]))
+        self.q1 = mlp(trunk_dim + act_dim, hidden_dim, depth, 1)
+        self.q2 = mlp(trunk_dim + act_dim, hidden_dim, depth, 1)
         self.apply(orthogonal_init)
 
     def forward(self, x, action):
-        """Q values of shape (num_q, B)."""
         h = torch.cat([self.trunk(x), action], dim=-1)
-        h = h.unsqueeze(0).expand(self.num_q, *h.shape)
-        for i, layer in enumerate(self.heads):
-            h = layer(h)
-            if i < len(self.heads) - 1:
-                h = F.relu(h)
-        return h.squeeze(-1)
+        return torch.stack([self.q1(h).squeeze(-1), self.q2(h).squeeze(-1)])
 
 
 class Actor(nn.Module):
@@ -215,7 +207,6 @@ class Actor(nn.Module):
 
     def sample(self, x):
         mu, log_std = self(x)
-        mu, log_std = mu.float(), log_std.float()
         return self.squash(mu, log_std, torch.randn_like(mu))
 
 
@@ -225,10 +216,13 @@ class SACAgent:
     def __init__(self, in_dim, act_dim, args: Args, device):
         self.args, self.device = args, device
         self.actor = Actor(in_dim, act_dim, args.trunk_dim, args.actor_hidden_dim, args.actor_hidden_depth).to(device)
-        self.critic = Critic(in_dim, act_dim, args.trunk_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
-        self.critic_target = Critic(in_dim, act_dim, args.trunk_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
+        critic = FusedCritic if args.fused_critic else Critic  # the same function, FusedCritic faster (speed machinery)
+        self.critic = critic(in_dim, act_dim, args.trunk_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
+        self.critic_target = critic(in_dim, act_dim, args.trunk_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
+        if args.bf16:  # --bf16: every forward of the three networks under bfloat16 autocast, outputs in float32
+            run_in_bf16(self.actor, self.critic, self.critic_target)
         adam = dict(lr=args.learning_rate, eps=1e-8, fused=True)  # fused Adam: ~10% faster updates on CPU
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), **adam)
         self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), **adam)
@@ -236,15 +230,9 @@ class SACAgent:
         self.target_entropy = -float(act_dim)
         self.num_updates = 0
 
-    def mixed_precision(self):
-        """bf16 autocast of the network matmuls with --bf16 (fast on CPUs with AMX or avx512_bf16), else a no-op."""
-        return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.args.bf16)
-
     @torch.no_grad()
     def act(self, x: np.ndarray, deterministic: bool) -> np.ndarray:
-        with self.mixed_precision():
-            mu, log_std = self.actor(torch.as_tensor(x, dtype=torch.float32, device=self.device).unsqueeze(0))
-        mu, log_std = mu.float(), log_std.float()
+        mu, log_std = self.actor(torch.as_tensor(x, dtype=torch.float32, device=self.device).unsqueeze(0))
         a = torch.tanh(mu) if deterministic else Actor.squash(mu, log_std, torch.randn_like(mu))[0]
         a = a.clamp(-1.0, 1.0)[0].cpu().numpy()
         if not np.isfinite(a).all():
@@ -259,12 +247,11 @@ class SACAgent:
         # ---- critic: y = r + gamma * (min Q'(s', a') - alpha log pi(a'|s')) --------------------
         # No (1 - done) mask: in the reset-free stream an attempt that reaches its goal does not
         # end the MDP: the agent keeps acting from that state, so the target always bootstraps.
-        with torch.no_grad(), self.mixed_precision():
+        with torch.no_grad():
             a_next, logp_next = self.actor.sample(x_next)
-            q_next = self.critic_target(x_next, a_next).float().min(dim=0).values
+            q_next = self.critic_target(x_next, a_next).min(dim=0).values
             y = r + args.gamma * (q_next - self.alpha * logp_next)
-        with self.mixed_precision():
-            q = self.critic(x, a).float()
+        q = self.critic(x, a)
         qf_loss = F.mse_loss(q[0], y) + F.mse_loss(q[1], y)
         self.critic_optimizer.zero_grad(set_to_none=True)
         qf_loss.backward()
@@ -273,9 +260,8 @@ class SACAgent:
 
         # ---- actor and temperature, on the global step's parity (first call forced) ----------
         if global_step % args.actor_update_frequency == 0 or self.num_updates == 0:
-            with self.mixed_precision():
-                a_pi, logp = self.actor.sample(x)
-                q_pi = self.critic(x, a_pi).float().min(dim=0).values
+            a_pi, logp = self.actor.sample(x)
+            q_pi = self.critic(x, a_pi).min(dim=0).values
             actor_loss = (self.alpha * logp - q_pi).mean()
             self.actor_optimizer.zero_grad(set_to_none=True)
             actor_loss.backward()
@@ -475,82 +461,24 @@ def curriculum_cost(task, states, mask, values, target_inits, target_goals, c, v
     return c * init_dist + forward_term, t_star
 
 
-def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_min, needed=None, exhaustive=False):
-    """V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can change the matching of Eq. (hgg), and
-    ``v_min`` elsewhere (``exhaustive=True``: everywhere, the reference the reductions are tested
-    against).  ``init_cost`` (N, K) is Eq. (hgg_cost)'s weighted initial-state term; ``needed``
-    is how many rows of each target's column the matching can use (K when every trajectory is
-    one row; None: all).  The value term -value_scale * V lies in [0, B], B = -value_scale *
-    v_min, so every cost w_ij lies in [lower_ij, lower_ij + B], lower_ij = init_cost_ij + min_t
-    d_tj.  Three exact reductions:
-
-    * V depends on t only through phi_f(s_t) (through ``value_fn.goal_of(s_t)`` where a value
-      function reads more of the state): a run of states with the same goal coordinates (a
-      block or a door that did not move) is valued once.
-    * An optimal matching gives target j one of its ``needed`` cheapest rows: with a dearer one,
-      one of those would be free, and moving j to it would lower the total.  A pair whose lower
-      bound exceeds an upper bound on that needed-th cheapest cost never enters the matching.
-      The bound starts at lower + B and tightens once each pair's closest state is valued.
-    * In a pair that can enter it, a state whose distance exceeds the smallest cost term found
-      so far can never be the argmin of min_t.
-
-    Skipped states get ``v_min``, which can only raise costs that never enter the matching: the
-    total cost equals the full pass's, and so do the chosen (trajectory, t*) pairs when the
-    optimal matching is unique.  With sampled actions the skipped states still never enter the
-    matching, but a run of k equal goals now gets one estimate of V where the full pass drew k
-    and kept the most optimistic: unbiased instead of biased upwards, so costs are not
-    identical in distribution to the full pass's.  Returns the values (N, T) and the number of
-    states valued."""
-    n, t_max = mask.shape
-    if exhaustive:
-        values = np.full(mask.shape, float(v_min))
-        values[mask] = value_fn(states[:, 0], states, mask)
-        check_finite({"values": values}, "curriculum")
-        return values, int(mask.sum())
-    goals = getattr(value_fn, "goal_of", task.phi_f_of)(states)  # what V reads of s_t (phi_f, or all of it)
-    new_goal = np.ones(mask.shape, dtype=bool)
-    new_goal[:, 1:] = np.any(goals[:, 1:] != goals[:, :-1], axis=-1)
-    new_goal &= mask
-    run = np.cumsum(new_goal.ravel()).reshape(mask.shape) - 1  # run of equal goals -> one id
-    run_value = np.zeros(int(new_goal.sum()))
-    done = np.zeros(len(run_value), dtype=bool)
-    heads = np.flatnonzero(new_goal.ravel())  # the first state of every run, row-major
-
-    def value(selected):
-        todo = np.unique(run[selected])
-        todo = todo[~done[todo]]
-        if len(todo):
-            first = np.zeros(n * t_max, dtype=bool)
-            first[heads[todo]] = True
-            run_value[todo] = value_fn(states[:, 0], states, first.reshape(mask.shape))  # one batched pass
-            done[todo] = True
-            check_finite({"values": run_value[todo]}, "curriculum")
-
-    d = np.where(mask[:, :, None], dist, np.inf)
-    closest = d.argmin(axis=1)  # (N, K)
-    lower = init_cost + np.take_along_axis(d, closest[:, None, :], axis=1)[:, 0]  # the cost if V were 0
-    live = np.ones(lower.shape, dtype=bool)  # pairs (i, j) that can enter the matching
-
-    def keep_the_cheapest(upper):
-        if needed is not None and needed < n:
-            live[:] &= lower <= np.partition(np.where(live, upper, np.inf), needed - 1, axis=0)[needed - 1]
-
-    keep_the_cheapest(lower - value_scale * v_min)
-    at_closest = np.zeros(mask.shape, dtype=bool)
-    at_closest[np.nonzero(live)[0], closest[live]] = True
-    value(at_closest)
-    known = done[run] & mask
-    term = np.where(known[:, :, None], d - value_scale * run_value[run][:, :, None], np.inf)
-    bound = term.min(axis=1)  # (N, K): min_t of the cost term is at most this
-    keep_the_cheapest(init_cost + bound)
-    value(mask & ~known & ((d <= bound[:, None, :]) & live[:, None, :]).any(axis=2))
-    return np.where(mask & done[run], run_value[run], v_min), int(done.sum())
+def values_at_every_state(states, mask, value_fn, v_min):
+    """V^{pi_f}(s_0^i, phi_f(s_t^i)) of Eq. (value_ftn) at every pool state, in one batched pass:
+    the values V_it of Eq. (hgg_cost), (N, T), with ``v_min`` at the padding."""
+    values = np.full(mask.shape, float(v_min))
+    values[mask] = value_fn(states[:, 0], states, mask)
+    check_finite({"values": values}, "curriculum")
+    return values
 
 
 def match_curriculum(task, states, mask, value_fn, target_inits, target_goals, c, value_scale, v_min,
                      method="mcmf", exhaustive=False):
     """Eq. (hgg): the K pool states, one per target, that minimise the total cost of Eq.
     (hgg_cost) under Eq. (with_constraint) (each trajectory supplies at most one state).
+
+    The cost reads V at every pool state (``values_at_every_state``, ``exhaustive=True``).  By
+    default the same matching is computed through ``pool_values`` (speed machinery, below
+    train()), which values only the states that can enter it and gives the others ``v_min``: the
+    same total cost, and the same chosen states when the optimal matching is unique.
 
     With fewer distinct trajectories than targets the matching is infeasible; the pool is then
     repeated, but only as often as needed (ceil(K / N) copies).  Returns the chosen trajectory
@@ -559,8 +487,11 @@ def match_curriculum(task, states, mask, value_fn, target_inits, target_goals, c
     copies = max(1, math.ceil(k / n))
     dist = goal_distances(task, states, target_goals)
     init_dist = initial_state_distances(task, states, target_inits)
-    values, n_valued = pool_values(task, states, mask, value_fn, dist, c * init_dist, value_scale, v_min,
-                                   needed=k if copies == 1 else None, exhaustive=exhaustive)
+    if exhaustive:
+        values, n_valued = values_at_every_state(states, mask, value_fn, v_min), int(mask.sum())
+    else:
+        values, n_valued = pool_values(task, states, mask, value_fn, dist, c * init_dist, value_scale, v_min,
+                                       needed=k if copies == 1 else None)
     cost, t_star = curriculum_cost(task, states, mask, values, target_inits, target_goals, c, value_scale, dist, init_dist)
     row_traj = np.tile(np.arange(n), copies)
     rows = min_cost_matching(cost[row_traj], method=method)
@@ -686,13 +617,10 @@ def make_value_fn(agent: SACAgent, task, num_samples, gamma, chunk=512):
         out = np.empty(len(x))
         for a in range(0, len(x), chunk):
             xb = torch.as_tensor(x[a:a + chunk], dtype=torch.float32, device=agent.device)
-            with agent.mixed_precision():
-                mu, log_std = agent.actor(xb)
-            mu, log_std = mu.float(), log_std.float()
+            mu, log_std = agent.actor(xb)
             eps = torch.randn((num_samples,) + mu.shape, device=agent.device)
             act, _ = Actor.squash(mu, log_std, eps)  # (M, B, A): the actor runs once per state
-            with agent.mixed_precision():
-                q = q_values_for_many_actions(agent.critic, xb, act).float().min(dim=0).values  # (M, B)
+            q = q_values_for_many_actions(agent.critic, xb, act).min(dim=0).values  # (M, B)
             out[a:a + chunk] = q.mean(0).clamp(-1.0 / (1.0 - gamma), 0.0).cpu().numpy()
         return out
 
@@ -889,12 +817,16 @@ def train(args: Args, env=None, eval_env=None):
 
 
 # =============================================================================================
-# Speed machinery (skip on a first read): the twin networks as one fused ensemble
+# Speed machinery (skip on a first read): the fused twin Q, bf16 autocast, the pruned value pass
 # =============================================================================================
+# Each piece is a default (or --bf16) because it is faster, and each computes what the plain form
+# above computes: the tests compare them.
+#
+# ---- the twin Q as one fused ensemble (--fused-critic, the default) ----------------------------
 # Measured on a 2-core CPU at the paper's sizes (512x3, batch 512; FetchPush;
 # benchmarks/bench_fused_critic.py): one SAC update with both Q heads as one batched matmul per
-# layer is 3-8 % faster in fp32 and 23-25 % faster under --bf16 than with two separate
-# nn.Sequential heads, so the fused form stays.
+# layer is 3-8 % faster in fp32 and 23-25 % faster under --bf16 than with the plain Critic's two
+# nn.Sequential heads, so the fused form is the default.
 class EnsembleLinear(nn.Module):
     """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
 
@@ -907,22 +839,151 @@ class EnsembleLinear(nn.Module):
         return torch.baddbmm(self.bias, x, self.weight)
 
 
+class FusedCritic(nn.Module):
+    """Critic's function: the shared trunk, then Q1, Q2, each an MLP on [trunk(x), a], run side
+    by side as one ensemble, one batched matmul per layer.  Head e's layer l is
+    ``heads[l].weight[e]`` (an nn.Linear weight transposed) and ``heads[l].bias[e]``; forward
+    returns (Q1, Q2) stacked, shape (num_q, B)."""
+
+    def __init__(self, in_dim, act_dim, trunk_dim, hidden_dim, depth, num_q=2):
+        super().__init__()
+        self.num_q = num_q
+        self.trunk = nn.Sequential(nn.Linear(in_dim, trunk_dim), nn.LayerNorm(trunk_dim), nn.Tanh())
+        dims = [trunk_dim + act_dim] + [hidden_dim] * depth + [1]
+        self.heads = nn.ModuleList(EnsembleLinear(num_q, a, b) for a, b in zip(dims[:-1], dims[1:]))
+        self.apply(self.init_weights)
+
+    @staticmethod
+    def init_weights(module):
+        """orthogonal_init, and an EnsembleLinear member by member."""
+        if isinstance(module, EnsembleLinear):
+            with torch.no_grad():
+                for e in range(module.weight.shape[0]):  # member e is (in, out): an nn.Linear weight transposed
+                    w = torch.empty(module.weight.shape[2], module.weight.shape[1])
+                    nn.init.orthogonal_(w)
+                    module.weight[e].copy_(w.T)
+                module.bias.zero_()
+        else:
+            orthogonal_init(module)
+
+    def forward(self, x, action):
+        h = torch.cat([self.trunk(x), action], dim=-1)
+        h = h.unsqueeze(0).expand(self.num_q, *h.shape)
+        for i, layer in enumerate(self.heads):
+            h = layer(h)
+            if i < len(self.heads) - 1:
+                h = F.relu(h)
+        return h.squeeze(-1)
+
+
+# ---- --bf16: the networks' forwards under bfloat16 autocast -----------------------------------
+def run_in_bf16(*nets):
+    """Make each network's forward run under bfloat16 autocast (its matmuls in bf16: fast on CPUs
+    with AMX or avx512_bf16) and return float32, so that the code around it reads as in fp32.
+    Only these instances' forward changes (call it after .to(device)); parameters, state_dict
+    keys and optimizers stay as they are.  ``runs_in_bf16`` tells the many-actions value pass,
+    which bypasses forward, to autocast too."""
+    for net in nets:
+        net.forward = types.MethodType(forward_in_bf16, net)
+        net.runs_in_bf16 = True
+
+
+def forward_in_bf16(net, *inputs):
+    with torch.autocast(device_type=next(net.parameters()).device.type, dtype=torch.bfloat16):
+        out = type(net).forward(net, *inputs)
+    return out.float() if isinstance(out, torch.Tensor) else tuple(o.float() for o in out)
+
+
+# ---- the curriculum's value pass: many actions per state, and only the states that matter ------
 def q_values_for_many_actions(critic, x, actions):
-    """Q for M actions per state, actions (M, B, A) -> (num_q, M, B).  The trunk and the state
-    part of the first layer run once per state, not once per action (the curriculum's value
-    pass evaluates 10 actions for each of ~50k pool states)."""
-    first = critic.heads[0]
-    t = critic.trunk(x)  # (B, trunk)
-    n_t = t.shape[-1]
-    h_state = torch.baddbmm(first.bias, t.unsqueeze(0).expand(critic.num_q, *t.shape), first.weight[:, :n_t])
+    """Q for M actions per state, actions (M, B, A) -> (2, M, B), float32: what make_value_fn
+    averages.  A FusedCritic runs its trunk and the state part of its first layer once per state,
+    not once per action (the curriculum's value pass evaluates 10 actions for each of ~50k pool
+    states), under bf16 autocast when its forward runs in bf16; any other critic runs its forward
+    once on all M x B (state, action) pairs."""
     m, b, a = actions.shape
-    h_action = torch.bmm(actions.reshape(1, m * b, a).expand(critic.num_q, m * b, a), first.weight[:, n_t:])
-    h = F.relu(h_action.view(critic.num_q, m, b, -1) + h_state.unsqueeze(1)).view(critic.num_q, m * b, -1)
-    for i, layer in enumerate(critic.heads[1:]):
-        h = layer(h)
-        if i < len(critic.heads) - 2:
-            h = F.relu(h)
-    return h.view(critic.num_q, m, b)
+    if not isinstance(critic, FusedCritic):
+        return critic(x.expand(m, *x.shape).reshape(m * b, -1), actions.reshape(m * b, a)).view(-1, m, b)
+    with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16,
+                        enabled=getattr(critic, "runs_in_bf16", False)):
+        first = critic.heads[0]
+        t = critic.trunk(x)  # (B, trunk)
+        n_t = t.shape[-1]
+        h_state = torch.baddbmm(first.bias, t.unsqueeze(0).expand(critic.num_q, *t.shape), first.weight[:, :n_t])
+        h_action = torch.bmm(actions.reshape(1, m * b, a).expand(critic.num_q, m * b, a), first.weight[:, n_t:])
+        h = F.relu(h_action.view(critic.num_q, m, b, -1) + h_state.unsqueeze(1)).view(critic.num_q, m * b, -1)
+        for i, layer in enumerate(critic.heads[1:]):
+            h = layer(h)
+            if i < len(critic.heads) - 2:
+                h = F.relu(h)
+    return h.view(critic.num_q, m, b).float()
+
+
+def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_min, needed=None):
+    """match_curriculum's default value pass: V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can
+    change the matching of Eq. (hgg), and ``v_min`` elsewhere (``values_at_every_state``:
+    everywhere, the reference the reductions are tested against).  ``init_cost`` (N, K) is Eq.
+    (hgg_cost)'s weighted initial-state term; ``needed`` is how many rows of each target's column
+    the matching can use (K when every trajectory is one row; None: all).  The value term
+    -value_scale * V lies in [0, B], B = -value_scale * v_min, so every cost w_ij lies in
+    [lower_ij, lower_ij + B], lower_ij = init_cost_ij + min_t d_tj.  Three exact reductions:
+
+    * V depends on t only through phi_f(s_t) (through ``value_fn.goal_of(s_t)`` where a value
+      function reads more of the state): a run of states with the same goal coordinates (a
+      block or a door that did not move) is valued once.
+    * An optimal matching gives target j one of its ``needed`` cheapest rows: with a dearer one,
+      one of those would be free, and moving j to it would lower the total.  A pair whose lower
+      bound exceeds an upper bound on that needed-th cheapest cost never enters the matching.
+      The bound starts at lower + B and tightens once each pair's closest state is valued.
+    * In a pair that can enter it, a state whose distance exceeds the smallest cost term found
+      so far can never be the argmin of min_t.
+
+    Skipped states get ``v_min``, which can only raise costs that never enter the matching: the
+    total cost equals the full pass's, and so do the chosen (trajectory, t*) pairs when the
+    optimal matching is unique.  With sampled actions the skipped states still never enter the
+    matching, but a run of k equal goals now gets one estimate of V where the full pass drew k
+    and kept the most optimistic: unbiased instead of biased upwards, so costs are not
+    identical in distribution to the full pass's.  Returns the values (N, T) and the number of
+    states valued."""
+    n, t_max = mask.shape
+    goals = getattr(value_fn, "goal_of", task.phi_f_of)(states)  # what V reads of s_t (phi_f, or all of it)
+    new_goal = np.ones(mask.shape, dtype=bool)
+    new_goal[:, 1:] = np.any(goals[:, 1:] != goals[:, :-1], axis=-1)
+    new_goal &= mask
+    run = np.cumsum(new_goal.ravel()).reshape(mask.shape) - 1  # run of equal goals -> one id
+    run_value = np.zeros(int(new_goal.sum()))
+    done = np.zeros(len(run_value), dtype=bool)
+    heads = np.flatnonzero(new_goal.ravel())  # the first state of every run, row-major
+
+    def value(selected):
+        todo = np.unique(run[selected])
+        todo = todo[~done[todo]]
+        if len(todo):
+            first = np.zeros(n * t_max, dtype=bool)
+            first[heads[todo]] = True
+            run_value[todo] = value_fn(states[:, 0], states, first.reshape(mask.shape))  # one batched pass
+            done[todo] = True
+            check_finite({"values": run_value[todo]}, "curriculum")
+
+    d = np.where(mask[:, :, None], dist, np.inf)
+    closest = d.argmin(axis=1)  # (N, K)
+    lower = init_cost + np.take_along_axis(d, closest[:, None, :], axis=1)[:, 0]  # the cost if V were 0
+    live = np.ones(lower.shape, dtype=bool)  # pairs (i, j) that can enter the matching
+
+    def keep_the_cheapest(upper):
+        if needed is not None and needed < n:
+            live[:] &= lower <= np.partition(np.where(live, upper, np.inf), needed - 1, axis=0)[needed - 1]
+
+    keep_the_cheapest(lower - value_scale * v_min)
+    at_closest = np.zeros(mask.shape, dtype=bool)
+    at_closest[np.nonzero(live)[0], closest[live]] = True
+    value(at_closest)
+    known = done[run] & mask
+    term = np.where(known[:, :, None], d - value_scale * run_value[run][:, :, None], np.inf)
+    bound = term.min(axis=1)  # (N, K): min_t of the cost term is at most this
+    keep_the_cheapest(init_cost + bound)
+    value(mask & ~known & ((d <= bound[:, None, :]) & live[:, None, :]).any(axis=2))
+    return np.where(mask & done[run], run_value[run], v_min), int(done.sum())
 
 
 # =============================================================================================

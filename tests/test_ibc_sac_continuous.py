@@ -363,7 +363,7 @@ def test_sac_update_changes_parameters_and_follows_the_temperature_rule():
 
 
 def test_fused_critic_matches_two_separate_heads():
-    critic = ibc_sac_continuous.Critic(6, 2, 8, 16, 2)
+    critic = ibc_sac_continuous.FusedCritic(6, 2, 8, 16, 2)
     x, a = torch.randn(5, 6), torch.randn(5, 2)
     q = critic(x, a)
     h = torch.cat([critic.trunk(x), a], -1)

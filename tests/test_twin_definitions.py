@@ -8,9 +8,9 @@ import os
 
 from helpers import ROOT
 
-TWINS = ["TrajectoryPool", "goal_distances", "initial_state_distances", "pool_values", "value_bias_scale", "curriculum_cost",
-         "match_curriculum", "BidirectionalCurriculum", "target_pairs", "TaskGoals", "draw_goal",
-         "goals_image", "next_mode", "mlp", "EnsembleLinear", "main"]
+TWINS = ["TrajectoryPool", "goal_distances", "initial_state_distances", "values_at_every_state", "pool_values",
+         "value_bias_scale", "curriculum_cost", "match_curriculum", "BidirectionalCurriculum", "target_pairs", "TaskGoals",
+         "draw_goal", "goals_image", "next_mode", "mlp", "EnsembleLinear", "run_in_bf16", "forward_in_bf16", "main"]
 
 
 def definitions(script):
