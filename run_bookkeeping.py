@@ -20,6 +20,7 @@ A script's train() drives a ``Run``::
 """
 
 import collections
+import contextlib
 import fcntl
 import glob
 import hashlib
@@ -103,7 +104,8 @@ class Run:
         self.stop = StopSignals()
         self.parts, self.loop_state, self.log = {}, None, None
         self.resume_step, self.last_checkpoint, self.last_checkpoint_step, self.losses = 0, None, None, {}
-        self.step, self.diverged = 0, None
+        self.step, self.diverged, self.started = 0, None, False
+        self.on_cuda = bool(args.cuda) and torch.cuda.is_available()
 
     # ---- start: resume from the newest checkpoint that verifies, else begin -----------------
     def start(self, loop: Callable[[], dict], **parts) -> Optional[dict]:
@@ -114,6 +116,12 @@ class Run:
         returned; otherwise None.  The csv logs are rewritten only after a restore succeeded."""
         self.parts, self.loop_state = parts, loop
         saved, path = None, None
+        if list_checkpoints(self.dir) and self.args.run_name:  # checked again under the lock: nobody changed it since
+            errors = check_resume(self.args, check_lock=False)
+            if errors:
+                raise RunError(errors[0])
+        elif os.path.exists(os.path.join(self.dir, "eval.csv")) and not list_checkpoints(self.dir):
+            raise RunError(f"{self.dir} already holds the logs of a run and no checkpoint: choose another --run-name")
         for path in reversed(list_checkpoints(self.dir)):
             problem = verify_checkpoint(path)
             if problem is None:
@@ -135,6 +143,7 @@ class Run:
         if saved is not None:
             self.log.load_state(saved["run"]["log"])
         self._banner(path if saved is not None else None)
+        self.started = True
         return saved["loop"] if saved is not None else None
 
     def _restore(self, ckpt: dict) -> dict:
@@ -144,7 +153,7 @@ class Run:
         random.setstate(rng["python"])
         np.random.set_state(rng["numpy"])
         torch.set_rng_state(rng["torch"])
-        if torch.cuda.is_available() and rng["cuda"]:
+        if self.on_cuda and rng["cuda"]:
             torch.cuda.set_rng_state_all(rng["cuda"])
         self.losses = ckpt["run"]["losses"]
         return ckpt
@@ -209,9 +218,10 @@ class Run:
                 "loop": to_plain(self.loop_state()), "run": {"losses": self.losses, "log": to_plain(self.log.state())},
                 "rng": {"python": to_plain(random.getstate()), "numpy": to_plain(np.random.get_state()),
                         "torch": torch.get_rng_state(),
-                        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []}}
+                        "cuda": torch.cuda.get_rng_state_all() if self.on_cuda else []}}
         try:
-            self.last_checkpoint = write_checkpoint(self.dir, step, ckpt)
+            with self.stop.held_back():  # a second signal waits until the checkpoint is whole
+                self.last_checkpoint = write_checkpoint(self.dir, step, ckpt)
         except OSError as err:
             good = latest_good_checkpoint(self.dir)
             raise RunError(f"cannot write a checkpoint to {self.dir}: {err.strerror or err}"
@@ -227,17 +237,21 @@ class Run:
         if isinstance(err, Diverged):
             self.diverged = f"diverged at step {self.step} ({err} not finite)"
         try:
-            if self.args.save_model and self.diverged is None and self.parts.get("agents"):
-                save_model(self.dir, self.args, self.parts["agents"])  # also on a crash: the weights are finite
-        finally:
+            if self.args.save_model and self.diverged is None and self.started:
+                try:
+                    save_model(self.dir, self.args, self.parts["agents"])  # also on a crash: the weights are finite
+                except (OSError, RuntimeError) as save_err:  # never hides the error that stopped the run
+                    print(f"error: the model could not be saved in {self.dir}: {save_err}", file=sys.stderr, flush=True)
             self.stop.restore()
             closing = [self.log.close] if self.log is not None else []
             closing += [self.parts[name].close for name in ("env", "eval_env") if name in self.parts]
-            for close in closing + [self.lock.release]:
+            for close in closing:
                 try:
                     close()
-                except OSError:  # e.g. a full disk while flushing: the error that stopped the run is the one to report
+                except Exception:  # noqa: BLE001 -- e.g. a full disk while flushing: the first error is the one to report
                     pass
+        finally:
+            self.lock.release()
         if self.diverged is not None:
             good = latest_good_checkpoint(self.dir)
             raise Diverged(f"{self.diverged}; " + (f"last good checkpoint: {good}" if good
@@ -379,7 +393,7 @@ class RunLog:
         now = time.time()
         recent_sps = (step - self.last_log[0]) / max(now - self.last_log[1], 1e-9)  # the ETA from recent speed
         self.last_log = (step, now)
-        eta = format_duration((self.total_timesteps - step) / max(recent_sps, 1e-9)) if step > 0 else "?"
+        eta = format_duration((self.total_timesteps - step) / recent_sps) if recent_sps > 0 else "?"
         print(f"step {step:>9d}/{self.total_timesteps} | SPS {sps:5d} | ETA {eta} | eval success {self.eval_success:.2f} | "
               f"forward attempt success {fwd_success:.2f} | auxiliary ratio {self.auxiliary_ratio():.2f}", flush=True)
 
@@ -443,10 +457,17 @@ class RunLock:
             self.file.close()
             raise RunError(f"{run_dir} is in use by process {lock_holder(run_dir) or '?'}: "
                            "one process per run (wait for it, or choose another --run-name)") from None
-        self.file.seek(0)
-        self.file.truncate()
-        self.file.write(f"{os.getpid()}\n")
-        self.file.flush()
+        except OSError as err:
+            self.file.close()
+            raise RunError(f"cannot lock {self.path}: {err.strerror or err}") from err
+        try:
+            self.file.seek(0)
+            self.file.truncate()
+            self.file.write(f"{os.getpid()}\n")
+            self.file.flush()
+        except OSError as err:
+            self.release()
+            raise RunError(f"cannot write {self.path}: {err.strerror or err}") from err
 
     def release(self):
         if not self.file.closed:
@@ -477,16 +498,34 @@ class StopSignals:
     ``received`` is the first signal's number (None: none yet)."""
 
     def __init__(self):
-        self.received, self.previous = None, {}
+        self.received, self.previous, self.holding, self.held = None, {}, False, False
         names = ("SIGINT", "SIGTERM", "SIGHUP", "SIGUSR1", "SIGUSR2")
         handled = [getattr(signal, n) for n in names if hasattr(signal, n)]
         if threading.current_thread() is threading.main_thread():  # signals reach the main thread only
-            self.previous = {sig: signal.signal(sig, self._handle) for sig in handled}
+            # a signal started ignored stays ignored: `nohup python ... &` survives a closed terminal
+            self.previous = {sig: signal.signal(sig, self._handle) for sig in handled
+                             if signal.getsignal(sig) is not signal.SIG_IGN}
 
     def _handle(self, signum, frame):
-        if self.received is not None and signum in (signal.SIGINT, signal.SIGTERM):
+        urgent = (signal.SIGINT, signal.SIGTERM)
+        if self.received is None:
+            self.received = signum
+        elif self.received in urgent and signum in urgent:  # a scheduler's warning then its SIGTERM is no second stop
+            if self.holding:
+                self.held = True
+            else:
+                raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def held_back(self):
+        """While a checkpoint is written, a second stop signal waits, then stops at once."""
+        self.holding = True
+        try:
+            yield
+        finally:
+            self.holding = False
+        if self.held:
             raise KeyboardInterrupt
-        self.received = signum
 
     def restore(self):
         for sig, handler in self.previous.items():
@@ -501,9 +540,40 @@ class StopSignals:
 
 def save_model(run_dir, args, agents):
     path = os.path.join(run_dir, f"{args.exp_name}.cleanrl_model")
-    torch.save({m: a.state_dict() for m, a in agents.items()} | {"args": asdict(args)}, path + ".tmp")
-    os.replace(path + ".tmp", path)  # a second signal during the save never tears the model
+    try:
+        torch.save({m: a.state_dict() for m, a in agents.items()} | {"args": asdict(args)}, path + ".tmp")
+        os.replace(path + ".tmp", path)  # a second signal during the save never tears the model
+    finally:
+        if os.path.exists(path + ".tmp"):
+            os.remove(path + ".tmp")
     print(f"model saved to {path}", flush=True)
+
+
+def load_trained(path: str) -> dict:
+    """What ``--evaluate PATH`` needs of a trained run: the run's flags, each agent's weights, and
+    the evaluation env's state where there is one.  PATH is a run directory (its newest checkpoint
+    that verifies, else its saved model), a checkpoint file, or a ``--save-model`` file.  With a
+    checkpoint the evaluation env continues where the run's own evaluations were, so the same
+    number of episodes repeats the run's last evaluation exactly."""
+    if os.path.isdir(path):
+        found = latest_good_checkpoint(path) or next(iter(sorted(glob.glob(os.path.join(path, "*.cleanrl_model")))), None)
+        if found is None:
+            raise RunError(f"{path} holds no checkpoint that verifies and no saved model (--save-model): nothing to evaluate")
+        path = found
+    if not os.path.isfile(path):
+        raise RunError(f"--evaluate {path}: no such run directory, checkpoint or model file")
+    if path.endswith(".pt"):
+        problem = verify_checkpoint(path)
+        if problem is not None:
+            raise RunError(f"{path} is damaged ({problem})")
+        ckpt = load_checkpoint(path)
+        return {"args": ckpt["args"], "agents": ckpt["parts"]["agents"], "eval_env": ckpt["parts"]["eval_env"],
+                "source": path, "step": ckpt["step"]}
+    try:
+        model = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 -- whatever torch says, the file is not a model of ours
+        raise RunError(f"{path} is not a model saved by --save-model ({type(err).__name__})") from err
+    return {"args": model.pop("args"), "agents": model, "eval_env": None, "source": path, "step": None}
 
 
 # =============================================================================================
@@ -536,12 +606,14 @@ def verify_checkpoint(path: str) -> Optional[str]:
     try:
         with open(path + ".sha256") as f:
             expected = f.read().strip()
-    except OSError:
+    except FileNotFoundError:
         return "no digest beside it"
+    except OSError as err:  # cannot tell: never shelve a checkpoint that may be good
+        raise RunError(f"cannot read {path}.sha256: {err.strerror or err}") from err
     try:
         actual = file_digest(path)
     except OSError as err:
-        return f"unreadable: {err.strerror or err}"
+        raise RunError(f"cannot read {path}: {err.strerror or err}") from err
     return None if actual == expected else "its bytes do not match its sha256 digest"
 
 
@@ -556,7 +628,12 @@ def write_checkpoint(run_dir: str, step: int, ckpt: dict, keep: int = 2) -> str:
     path = os.path.join(run_dir, f"checkpoint_{step:012d}.pt")
     try:
         with open(path + ".tmp", "wb") as f:
-            torch.save(ckpt, f)
+            try:
+                torch.save(ckpt, f)
+            except RuntimeError as err:  # torch's writer wraps a full disk (or an interrupt) in a RuntimeError
+                if isinstance(err.__context__, (OSError, KeyboardInterrupt)):
+                    raise err.__context__ from None
+                raise
             f.flush()
             os.fsync(f.fileno())  # on disk before the rename, so a crash cannot leave a torn latest file
         write_atomic(path + ".sha256", file_digest(path + ".tmp") + "\n")
@@ -633,13 +710,13 @@ def default_run_name(args) -> str:
     return name + (f"_{suffix}" if suffix > 1 else "")
 
 
-def check_resume(args) -> list:
+def check_resume(args, check_lock=True) -> list:
     """An existing run directory is resumed only from its own checkpoint, by one process, and
-    with the same flags."""
+    with the same flags (``check_lock=False``: the caller holds the lock itself)."""
     run_dir = os.path.join(RUNS, args.run_name)
     if not os.path.isdir(run_dir):
         return [f"{run_dir} exists and is not a directory: choose another --run-name"]
-    holder = lock_holder(run_dir)
+    holder = lock_holder(run_dir) if check_lock else None
     if holder is not None:
         return [f"{run_dir} is in use by process {holder}: one process per run"]
     latest = latest_checkpoint(run_dir)
@@ -661,6 +738,8 @@ def check_resume(args) -> list:
     for key in ("git_commit", "git_dirty"):  # the code that ran; benchmarks/reproduce.py checks it
         saved.pop(key, None)
     new = json.loads(json.dumps(asdict(args)))
+    defaults = json.loads(json.dumps(asdict(type(args)())))  # a flag added since the run started had its default
+    saved = defaults | saved
     errors = [f"--{k.replace('_', '-')} {new.get(k)} contradicts {saved.get(k)} of the checkpointed run {run_dir}: "
               "resume with the same flags, or choose another --run-name"
               for k in sorted(set(saved) | set(new)) if k not in RESUMABLE_CHANGES and saved.get(k) != new.get(k)]
@@ -677,7 +756,7 @@ def check_resume(args) -> list:
 # integer flags that may be zero; every other integer flag must be positive
 MAY_BE_ZERO = {"seed", "checkpoint_frequency", "random_steps", "learning_starts", "her_future_k", "goal_draws"}
 UPPER_BOUNDS = {"num_eval_episodes": 100_000, "critic_hidden_depth": 64, "actor_hidden_depth": 64,
-                "curriculum_value_samples": 10_000}  # network widths, buffer and pool sizes: bounded by memory
+                "trunk_dim": 100_000, "curriculum_value_samples": 10_000}  # network widths, buffer and pool sizes: bounded by memory
 
 
 def available_memory_bytes() -> int:
@@ -750,7 +829,7 @@ def check_args(args, bytes_per_transition: Callable) -> list:
         flag = f"--{f.name.replace('_', '-')}"
         if isinstance(value, float) and not math.isfinite(value):
             errors.append(f"{flag} must be finite, got {value}")
-        if isinstance(value, int) and not isinstance(value, bool) and f.name != "total_timesteps":
+        if isinstance(value, int) and not isinstance(value, bool) and f.name not in ("total_timesteps", "seed"):
             if value < 0 or (value == 0 and f.name not in MAY_BE_ZERO):
                 errors.append(f"{flag} must be {'>= 0' if f.name in MAY_BE_ZERO else 'positive'}, got {value}")
             elif value > UPPER_BOUNDS.get(f.name, 2**62):
@@ -828,7 +907,8 @@ def main(args_class, train: Callable, check_script_args: Callable, argv=None):
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
     except KeyboardInterrupt:
-        print("error: stopped at once by a second signal; the run resumes from its last checkpoint", file=sys.stderr)
+        print("error: stopped at once by a second signal (the last checkpoint written is the one to resume from)",
+              file=sys.stderr)
         sys.exit(130)
     if run["stopped_by"]:
         sys.exit(128 + run["stopped_by"])

@@ -176,13 +176,19 @@ def test_a_resume_at_a_logging_step_keeps_that_steps_tensorboard_points(tmp_path
 # ---------------------------------------------------------------------------------------------
 # signals
 # ---------------------------------------------------------------------------------------------
-def test_stop_signals_cover_a_closed_terminal():
+def test_stop_signals_cover_a_closed_terminal_and_a_second_ctrl_c_stops_at_once():
     stop = run_bookkeeping.StopSignals()
     try:
         os.kill(os.getpid(), signal.SIGHUP)
         assert stop.received == signal.SIGHUP
-        with pytest.raises(KeyboardInterrupt):  # a second signal stops at once, even mid-evaluation
-            os.kill(os.getpid(), signal.SIGTERM)
+    finally:
+        stop.restore()
+    stop = run_bookkeeping.StopSignals()
+    try:
+        os.kill(os.getpid(), signal.SIGINT)
+        with pytest.raises(KeyboardInterrupt):  # a second one stops at once, even mid-evaluation
+            os.kill(os.getpid(), signal.SIGINT)
+        assert stop.received == signal.SIGINT
     finally:
         stop.restore()
 
@@ -222,3 +228,42 @@ def test_a_garbage_csv_line_is_dropped_on_resume(tmp_path):
     with run_bookkeeping.open_csv(path, header, 200):
         pass
     assert open(path).read() == header + "\n0,1.0,0\n100,2.0,0.5\n"
+
+
+def test_a_failed_resume_never_overwrites_the_saved_model(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    train("m", 200, save_model=True)
+    model = "runs/m/ibc_sac_continuous.cleanrl_model"
+    before = open(model, "rb").read()
+    for path in run_bookkeeping.list_checkpoints("runs/m"):
+        open(path, "wb").write(b"\0" * 100)
+    with pytest.raises(run_bookkeeping.RunError):
+        train("m", 300, save_model=True)
+    assert open(model, "rb").read() == before
+    assert run_bookkeeping.lock_holder("runs/m") is None  # and the lock is released
+
+
+def test_a_second_stop_signal_waits_for_the_checkpoint_being_written():
+    stop = run_bookkeeping.StopSignals()
+    try:
+        os.kill(os.getpid(), signal.SIGUSR1)  # a scheduler's warning, then its SIGTERM: no second stop
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop.received == signal.SIGUSR1
+        stop.received = signal.SIGTERM
+        with pytest.raises(KeyboardInterrupt):
+            with stop.held_back():
+                os.kill(os.getpid(), signal.SIGINT)  # held back ...
+                written = True  # ... so the write goes on to its end
+        assert written
+    finally:
+        stop.restore()
+
+
+def test_a_signal_started_ignored_stays_ignored():
+    previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)  # what nohup does
+    try:
+        stop = run_bookkeeping.StopSignals()
+        assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+        stop.restore()
+    finally:
+        signal.signal(signal.SIGHUP, previous)
