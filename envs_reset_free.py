@@ -162,8 +162,10 @@ class Task:
         for name, goal in (("achieved_goal", achieved_goal), ("desired_goal", desired_goal)):
             shape = np.shape(goal)
             if not shape or shape[-1] != self.goal_dim:
-                raise ValueError(f"{name} of {self.env_id} must have goal dimension {self.goal_dim} "
-                                 f"(shape (..., {self.goal_dim})), got shape {shape}")
+                raise ValueError(
+                    f"{name} of {self.env_id} must have goal dimension {self.goal_dim} "
+                    f"(shape (..., {self.goal_dim})), got shape {shape}"
+                )
         return self.is_success(achieved_goal, desired_goal, mode).astype(np.float64) - 1.0
 
     def goal_state(self, goal, mode: str, reference) -> np.ndarray:
@@ -324,9 +326,7 @@ class ResetFreeGoalEnv(gym.Env):
         check_mode(mode)
         goal = np.asarray(goal, dtype=np.float64)
         if goal.shape != (self.task.goal_dim,):
-            raise ValueError(
-                f"goal for {self.task.env_id} must have shape ({self.task.goal_dim},), got {goal.shape}"
-            )
+            raise ValueError(f"goal for {self.task.env_id} must have shape ({self.task.goal_dim},), got {goal.shape}")
         if not np.isfinite(goal).all():
             raise ValueError(f"goal must be finite, got {goal}")
         n_used = len(self.task.phi_f if mode == "forward" else self.task.phi_a)
@@ -361,14 +361,27 @@ class ResetFreeGoalEnv(gym.Env):
         """Everything that decides the env's future: the simulator state, goal, mode, the
         steps since the last true reset and the random generators.  ``set_state`` of it
         continues bit-identically (resumable training)."""
-        return {"core": self.core.get_state(), "goal": self.goal.copy(), "mode": self.mode,
-                "steps_since_reset": self.steps_since_reset, "has_reset": self._has_reset,
-                "np_random": self.np_random.bit_generator.state,
-                "action_space_random": self.action_space.np_random.bit_generator.state,
-                "train_goals": None if self.train_goals is None else self.train_goals.copy()}
+        return {
+            "core": self.core.get_state(),
+            "goal": self.goal.copy(),
+            "mode": self.mode,
+            "steps_since_reset": self.steps_since_reset,
+            "has_reset": self._has_reset,
+            "np_random": self.np_random.bit_generator.state,
+            "action_space_random": self.action_space.np_random.bit_generator.state,
+            "train_goals": None if self.train_goals is None else self.train_goals.copy(),
+        }
 
-    _STATE_KEYS = ("core", "goal", "mode", "steps_since_reset", "has_reset", "np_random", "action_space_random",
-                   "train_goals")
+    _STATE_KEYS = (
+        "core",
+        "goal",
+        "mode",
+        "steps_since_reset",
+        "has_reset",
+        "np_random",
+        "action_space_random",
+        "train_goals",
+    )
 
     def check_state(self, state: dict) -> None:
         """ValueError naming the bad entry (its key, the expected and the received shape, or that
@@ -382,13 +395,16 @@ class ResetFreeGoalEnv(gym.Env):
         _check_count(state["steps_since_reset"], ("steps_since_reset",))
         _check_flag(state["has_reset"], ("has_reset",))
         _check_generator_state(self.np_random.bit_generator, state["np_random"], ("np_random",))
-        _check_generator_state(self.action_space.np_random.bit_generator, state["action_space_random"],
-                               ("action_space_random",))
+        _check_generator_state(
+            self.action_space.np_random.bit_generator, state["action_space_random"], ("action_space_random",)
+        )
         if task.train_on_target_goals:
             _check_array(state["train_goals"], np.shape(task.target_goals), ("train_goals",))
         elif state["train_goals"] is not None:
-            raise ValueError(f"{_state_key(('train_goals',))} must be None: {task.env_id} trains on its "
-                             f"evaluation goals, got {state['train_goals']!r}")
+            raise ValueError(
+                f"{_state_key(('train_goals',))} must be None: {task.env_id} trains on its "
+                f"evaluation goals, got {state['train_goals']!r}"
+            )
 
     def set_state(self, state: dict) -> None:
         """Restore a ``get_state``.  The whole state is checked first (``check_state``): a refused
@@ -452,8 +468,15 @@ def sample_initial_observations(env_id: str, num: int, seed: int = 0):
 def _mj_physics_state(d) -> tuple:
     """Copies of a mujoco MjData's full simulator state (positions, velocities, actuator and
     mocap state, controls, time)."""
-    return (d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.mocap_pos.copy(), d.mocap_quat.copy(),
-            d.ctrl.copy(), np.array([d.time]))
+    return (
+        d.qpos.copy(),
+        d.qvel.copy(),
+        d.act.copy(),
+        d.mocap_pos.copy(),
+        d.mocap_quat.copy(),
+        d.ctrl.copy(),
+        np.array([d.time]),
+    )
 
 
 # ---- validation of get_state dicts: every set_state checks the whole state before it changes
@@ -469,8 +492,10 @@ def _check_keys(state, keys, path=()) -> None:
         raise ValueError(f"{_state_key(path)} must be a dict with keys {sorted(keys)}, got {type(state).__name__}")
     missing, unknown = set(keys) - set(state), set(state) - set(keys)
     if missing or unknown:
-        raise ValueError(f"{_state_key(path)} must have the keys {sorted(keys)}; missing {sorted(missing)}, "
-                         f"unknown {sorted(map(str, unknown))}")
+        raise ValueError(
+            f"{_state_key(path)} must have the keys {sorted(keys)}; missing {sorted(missing)}, "
+            f"unknown {sorted(map(str, unknown))}"
+        )
 
 
 def _check_array(value, shape, path) -> np.ndarray:
@@ -519,8 +544,12 @@ def _mj_array_names(d) -> list:
     if _MJ_ARRAYS is None:
         # constraint and island arrays are rebuilt from scratch by every step (their unused tail is
         # uninitialised arena memory), so they are not part of the state
-        _MJ_ARRAYS = [n for n in dir(d) if not n.startswith(("_", "efc_", "island_", "dof_island", "tendon_efcadr"))
-                      and isinstance(getattr(d, n, None), np.ndarray)]
+        _MJ_ARRAYS = [
+            n
+            for n in dir(d)
+            if not n.startswith(("_", "efc_", "island_", "dof_island", "tendon_efcadr"))
+            and isinstance(getattr(d, n, None), np.ndarray)
+        ]
     return _MJ_ARRAYS
 
 
@@ -542,8 +571,9 @@ def _mj_check_state(m, d, state, path=("mj",)) -> None:
     vector and every array at its size, all finite.  (A NaN would not be refused by MuJoCo: its
     next step resets the simulation silently, and the door would then report success.)"""
     _check_keys(state, ("integration", "arrays"), path)
-    _check_array(state["integration"], (mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_INTEGRATION),),
-                 path + ("integration",))
+    _check_array(
+        state["integration"], (mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_INTEGRATION),), path + ("integration",)
+    )
     _check_keys(state["arrays"], _mj_array_names(d), path + ("arrays",))
     for name, value in state["arrays"].items():
         _check_array(value, getattr(d, name).shape, path + ("arrays", name))
@@ -585,10 +615,9 @@ try:  # gymnasium-robotics prints a notice about its Adroit envs at import; this
         del _notes[_v]
 except ImportError:
     pass
+import gymnasium_robotics  # noqa: E402
 from gymnasium_robotics.envs.fetch.fetch_env import MujocoFetchEnv  # noqa: E402
 from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv  # noqa: E402
-
-import gymnasium_robotics  # noqa: E402
 
 _FETCH_ASSETS = os.path.join(os.path.dirname(gymnasium_robotics.__file__), "envs", "assets")
 
@@ -617,9 +646,17 @@ def _ergodic_fetch_xml(kind: str) -> str:
     cx, cy = _FETCH_BLOCK_CENTRE[kind]
     ranges = {"x": (cx - 0.15, cx + 0.15), "y": (cy - 0.15, cy + 0.15), "z": (0.0, 1.0)}
     for i, axis in enumerate("xyz"):
-        j = ET.Element("joint", name=f"object0:joint_p{axis}", type="slide", damping="0.01",
-                       axis=" ".join("1" if a == axis else "0" for a in "xyz"), limited="true",
-                       range="%.8f %.8f" % ranges[axis], solreflimit="0.01 1", solimplimit="0.95 0.99 0.001")
+        j = ET.Element(
+            "joint",
+            name=f"object0:joint_p{axis}",
+            type="slide",
+            damping="0.01",
+            axis=" ".join("1" if a == axis else "0" for a in "xyz"),
+            limited="true",
+            range="%.8f %.8f" % ranges[axis],
+            solreflimit="0.01 1",
+            solimplimit="0.95 0.99 0.001",
+        )
         obj.insert(i, j)
     obj.insert(3, ET.Element("joint", name="object0:joint_rxyz", type="ball", damping="0.01"))
     return ET.tostring(root, encoding="unicode")
@@ -726,7 +763,6 @@ class _FetchCore:
         self.env._np_random = rng
         return self.env._sample_goal()
 
-
     def physics_state(self):
         return _mj_physics_state(self.env.data)
 
@@ -779,18 +815,25 @@ _MAZE_RESTITUTION = 0.8
 # rho_tar: 30 waypoints along the U, (0,0)->(8,0)->(8,8)->(0,8); each run adds its own U(+-0.1)
 # jitter (Task.target_goal_jitter)
 _UMAZE_WAYPOINTS = np.concatenate(
-    [np.linspace((0, 0), (8, 0), 10), np.linspace((8, 0), (8, 8), 10), np.linspace((8, 8), (0, 8), 10)])
+    [np.linspace((0, 0), (8, 0), 10), np.linspace((8, 0), (8, 8), 10), np.linspace((8, 8), (0, 8), 10)]
+)
 
 
 def _maze_cells(kind: str):
-    return [(_MAZE_SCALE * j - 4.0, _MAZE_SCALE * i - 4.0)
-            for i, row in enumerate(_UMAZE) for j, c in enumerate(row) if (c == "B") == (kind == "B")]
+    return [
+        (_MAZE_SCALE * j - 4.0, _MAZE_SCALE * i - 4.0)
+        for i, row in enumerate(_UMAZE)
+        for j, c in enumerate(row)
+        if (c == "B") == (kind == "B")
+    ]
 
 
 def _maze_xml() -> str:
     walls = "\n".join(
         f'<geom name="wall{k}" type="box" pos="{x} {y} 1.0" size="2 2 1" rgba="0.55 0.5 0.45 1" '
-        f'contype="1" conaffinity="1"/>' for k, (x, y) in enumerate(_maze_cells("B")))
+        f'contype="1" conaffinity="1"/>'
+        for k, (x, y) in enumerate(_maze_cells("B"))
+    )
     return f"""
 <mujoco model="point_umaze">
   <compiler angle="radian"/>
@@ -821,7 +864,7 @@ def _maze_segments():
     free = set(_maze_cells("E"))
     segs = []  # (axis of the normal, offset along that axis, lo, hi along the other axis)
     h, r = _MAZE_SCALE / 2, _MAZE_RADIUS
-    for (x, y) in _maze_cells("B"):
+    for x, y in _maze_cells("B"):
         for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
             if (x + dx * _MAZE_SCALE, y + dy * _MAZE_SCALE) not in free:
                 continue
@@ -953,10 +996,12 @@ def _tabletop_xml() -> str:
     colours = ["0.9 0.1 0.1 1", "0.1 0.8 0.1 1", "0.1 0.2 0.9 1", "0.4 0.4 0.4 1"]
     pads = "\n".join(
         f'<geom type="box" pos="{x} {y} 0.005" size="0.25 0.25 0.005" rgba="{c}" contype="0" conaffinity="0"/>'
-        for (x, y), c in zip(_TABLETOP_MUG_GOALS, colours))
+        for (x, y), c in zip(_TABLETOP_MUG_GOALS, colours)
+    )
     walls = "\n".join(
         f'<geom type="box" pos="{x} {y} 0.2" size="{sx} {sy} 0.2" rgba="0.5 0.35 0.2 1" contype="0" conaffinity="0"/>'
-        for x, y, sx, sy in [(3.8, 0, 0.1, 3.8), (-3.8, 0, 0.1, 3.8), (0, 3.8, 3.8, 0.1), (0, -3.8, 3.8, 0.1)])
+        for x, y, sx, sy in [(3.8, 0, 0.1, 3.8), (-3.8, 0, 0.1, 3.8), (0, 3.8, 3.8, 0.1), (0, -3.8, 3.8, 0.1)]
+    )
     return f"""
 <mujoco model="tabletop_manipulation">
   <visual><global offwidth="{RENDER_SIZE}" offheight="{RENDER_SIZE}"/></visual>
@@ -1019,7 +1064,6 @@ class TabletopCore:
 
     def sample_eval_goal(self, rng):
         return np.concatenate([[0.0, 0.0], _TABLETOP_MUG_GOALS[rng.integers(4)]])
-
 
     def physics_state(self):
         return (self.hand.copy(), self.mug.copy(), np.array([self.attached]))
@@ -1136,7 +1180,6 @@ class SawyerDoorCore:
     def sample_eval_goal(self, rng):
         return _DOOR_GOAL_HANDLE.copy()
 
-
     def physics_state(self):
         return _mj_physics_state(self.env.data)
 
@@ -1230,22 +1273,40 @@ _FETCH_INIT_CLIP = {2: (0.42, 1.0), 3: _PUSH_BOX[0], 4: _PUSH_BOX[1]}
 
 # Push and Pick&Place differ only in the block's z range (on the table / up to 1 m).
 _fetch_block_common = dict(
-    observation_dim=25, action_dim=4, phi_f=(3, 4, 5), phi_a=(0, 1, 2), threshold_f=0.05, threshold_a=0.05,
-    attempt_length=50, hard_reset_horizon=100_000, eval_horizon=50, total_timesteps=2_000_000, cpu_total_timesteps=200_000,
-    target_goals=None, redraw_targets_each_update=False, init_target_noise=0.05,
-    goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3, goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
-    pool_min_displacement=0.01, goal_state_fn=_fetch_block_goal_state,
+    observation_dim=25,
+    action_dim=4,
+    phi_f=(3, 4, 5),
+    phi_a=(0, 1, 2),
+    threshold_f=0.05,
+    threshold_a=0.05,
+    attempt_length=50,
+    hard_reset_horizon=100_000,
+    eval_horizon=50,
+    total_timesteps=2_000_000,
+    cpu_total_timesteps=200_000,
+    target_goals=None,
+    redraw_targets_each_update=False,
+    init_target_noise=0.05,
+    goal_noise_f=(0.03,) * 3,
+    goal_noise_a=(0.03,) * 3,
+    goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
+    pool_min_displacement=0.01,
+    goal_state_fn=_fetch_block_goal_state,
 )
 
 TASKS = {
     "FetchPush": Task(
-        env_id="FetchPush", core=_fetch_push_core, **_fetch_block_common,
+        env_id="FetchPush",
+        core=_fetch_push_core,
+        **_fetch_block_common,
         init_target_clip=_clip(25, _FETCH_INIT_CLIP | {5: (0.42, 0.43)}),
         goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 0.43)}),
         description="push the block to a goal on the table; the block lives in a +-0.15 m box",
     ),
     "FetchPickAndPlace": Task(
-        env_id="FetchPickAndPlace", core=_fetch_pnp_core, **_fetch_block_common,
+        env_id="FetchPickAndPlace",
+        core=_fetch_pnp_core,
+        **_fetch_block_common,
         init_target_clip=_clip(25, _FETCH_INIT_CLIP | {5: (0.42, 1.0)}),
         # Push's x/y box, not Pick&Place's own: this block starts 6 mm further in x
         # (_FETCH_BLOCK_CENTRE), but the paper's Pick&Place curves were made with Push's box
@@ -1253,63 +1314,140 @@ TASKS = {
         description="move the block to a goal on the table or in the air (half the goals)",
     ),
     "FetchReach": Task(
-        env_id="FetchReach", core=_fetch_reach_core, observation_dim=10, action_dim=4, phi_f=(0, 1, 2), phi_a=(0, 1, 2),
-        threshold_f=0.05, threshold_a=0.05, attempt_length=50, hard_reset_horizon=100_000,
-        eval_horizon=50, total_timesteps=1_000_000, cpu_total_timesteps=20_000, target_goals=None,
-        redraw_targets_each_update=False, init_target_noise=0.05, init_target_clip=_clip(10, {2: (0.42, 1.0)}),
-        goal_noise_f=(0.03,) * 3, goal_noise_a=(0.03,) * 3,
-        goal_clip_f=_clip(3, {2: (0.42, 1.0)}), goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
-        pool_min_displacement=0.01, goal_state_fn=_fetch_reach_goal_state,
+        env_id="FetchReach",
+        core=_fetch_reach_core,
+        observation_dim=10,
+        action_dim=4,
+        phi_f=(0, 1, 2),
+        phi_a=(0, 1, 2),
+        threshold_f=0.05,
+        threshold_a=0.05,
+        attempt_length=50,
+        hard_reset_horizon=100_000,
+        eval_horizon=50,
+        total_timesteps=1_000_000,
+        cpu_total_timesteps=20_000,
+        target_goals=None,
+        redraw_targets_each_update=False,
+        init_target_noise=0.05,
+        init_target_clip=_clip(10, {2: (0.42, 1.0)}),
+        goal_noise_f=(0.03,) * 3,
+        goal_noise_a=(0.03,) * 3,
+        goal_clip_f=_clip(3, {2: (0.42, 1.0)}),
+        goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
+        pool_min_displacement=0.01,
+        goal_state_fn=_fetch_reach_goal_state,
         description="move the gripper to a goal; phi_f = phi_a = gripper position",
     ),
     "PointUMaze": Task(
-        env_id="PointUMaze", core=PointUMazeCore, observation_dim=6, action_dim=2, phi_f=(0, 1), phi_a=(0, 1),
-        threshold_f=0.6, threshold_a=0.6, attempt_length=100, hard_reset_horizon=200_000,
-        eval_horizon=100, total_timesteps=1_000_000, cpu_total_timesteps=100_000,
-        target_goals=tuple(map(tuple, _UMAZE_WAYPOINTS)), target_goal_jitter=0.1, train_on_target_goals=True,
-        redraw_targets_each_update=False, init_target_noise=0.1, init_target_clip=_clip(6),
-        goal_noise_f=(0.3, 0.3), goal_noise_a=(0.3, 0.3), goal_clip_f=_clip(2), goal_clip_a=_clip(2),
-        pool_min_displacement=0.1, goal_state_fn=_maze_goal_state,
+        env_id="PointUMaze",
+        core=PointUMazeCore,
+        observation_dim=6,
+        action_dim=2,
+        phi_f=(0, 1),
+        phi_a=(0, 1),
+        threshold_f=0.6,
+        threshold_a=0.6,
+        attempt_length=100,
+        hard_reset_horizon=200_000,
+        eval_horizon=100,
+        total_timesteps=1_000_000,
+        cpu_total_timesteps=100_000,
+        target_goals=tuple(map(tuple, _UMAZE_WAYPOINTS)),
+        target_goal_jitter=0.1,
+        train_on_target_goals=True,
+        redraw_targets_each_update=False,
+        init_target_noise=0.1,
+        init_target_clip=_clip(6),
+        goal_noise_f=(0.3, 0.3),
+        goal_noise_a=(0.3, 0.3),
+        goal_clip_f=_clip(2),
+        goal_clip_a=_clip(2),
+        pool_min_displacement=0.1,
+        goal_state_fn=_maze_goal_state,
         description="walk the point from (0, 0) around the U to (0, 8)",
     ),
     "TabletopManipulation": Task(
-        env_id="TabletopManipulation", core=TabletopCore, observation_dim=6, action_dim=3, phi_f=(0, 1, 2, 3), phi_a=(0, 1),
-        threshold_f=0.2, threshold_a=0.2, attempt_length=100, hard_reset_horizon=200_000,
+        env_id="TabletopManipulation",
+        core=TabletopCore,
+        observation_dim=6,
+        action_dim=3,
+        phi_f=(0, 1, 2, 3),
+        phi_a=(0, 1),
+        threshold_f=0.2,
+        threshold_a=0.2,
+        attempt_length=100,
+        hard_reset_horizon=200_000,
         # cpu budget: 1e6 steps is where the published EARL baselines are clearly apart; a 2x256 run
         # does ~80-120 steps/s on one core, so it takes 2.5-3.5 hours
-        eval_horizon=200, total_timesteps=2_000_000, cpu_total_timesteps=1_000_000,
+        eval_horizon=200,
+        total_timesteps=2_000_000,
+        cpu_total_timesteps=1_000_000,
         # T* = [the initial state, the 4 eval goals]: returning the mug to its start is a target too
-        target_goals=tuple(map(tuple, np.concatenate(
-            [[_TABLETOP_INIT], np.concatenate([np.zeros((4, 2)), _TABLETOP_MUG_GOALS], axis=1)]))),
+        target_goals=tuple(
+            map(
+                tuple,
+                np.concatenate([[_TABLETOP_INIT], np.concatenate([np.zeros((4, 2)), _TABLETOP_MUG_GOALS], axis=1)]),
+            )
+        ),
         train_on_target_goals=True,
-        redraw_targets_each_update=True, init_target_noise=0.05,
+        redraw_targets_each_update=True,
+        init_target_noise=0.05,
         init_target_clip=_clip(6, {d: (-_TABLETOP_LIMIT, _TABLETOP_LIMIT) for d in range(4)}),
-        goal_noise_f=(0.0, 0.0, 0.1, 0.1), goal_noise_a=(0.0, 0.0, 0.0, 0.0),
+        goal_noise_f=(0.0, 0.0, 0.1, 0.1),
+        goal_noise_a=(0.0, 0.0, 0.0, 0.0),
         goal_clip_f=_clip(4, {d: (-_TABLETOP_LIMIT, _TABLETOP_LIMIT) for d in range(4)}),
-        goal_clip_a=_clip(4, {d: (-_TABLETOP_LIMIT, _TABLETOP_LIMIT) for d in range(2)} | {2: (0.0, 0.0), 3: (0.0, 0.0)}),
-        pool_min_displacement=0.01, plot_dims_f=(2, 3), plot_dims_a=(0, 1), goal_state_fn=_tabletop_goal_state,
+        goal_clip_a=_clip(
+            4, {d: (-_TABLETOP_LIMIT, _TABLETOP_LIMIT) for d in range(2)} | {2: (0.0, 0.0), 3: (0.0, 0.0)}
+        ),
+        pool_min_displacement=0.01,
+        plot_dims_f=(2, 3),
+        plot_dims_a=(0, 1),
+        goal_state_fn=_tabletop_goal_state,
         description="carry the mug to one of four pads and bring the hand back to (0, 0)",
     ),
 }
 
 _door_common = dict(
-    action_dim=4, phi_f=(4, 5, 6), phi_a=(0, 1, 2), threshold_f=0.02, threshold_a=0.05,
-    attempt_length=200, hard_reset_horizon=200_000, eval_horizon=300, total_timesteps=2_000_000,
+    action_dim=4,
+    phi_f=(4, 5, 6),
+    phi_a=(0, 1, 2),
+    threshold_f=0.02,
+    threshold_a=0.05,
+    attempt_length=200,
+    hard_reset_horizon=200_000,
+    eval_horizon=300,
+    total_timesteps=2_000_000,
     # cpu budget: 1e6 steps, where the published EARL baselines are clearly apart (see Tabletop's)
-    cpu_total_timesteps=1_000_000, target_goals=(tuple(_DOOR_INIT_HANDLE), tuple(_DOOR_GOAL_HANDLE)),
+    cpu_total_timesteps=1_000_000,
+    target_goals=(tuple(_DOOR_INIT_HANDLE), tuple(_DOOR_GOAL_HANDLE)),
     train_on_target_goals=True,
-    redraw_targets_each_update=True, init_target_noise=0.05,
-    goal_noise_f=(0.005, 0.005, 0.0), goal_noise_a=(0.0, 0.0, 0.0),
-    goal_clip_f=_clip(3, {2: (0.1, 0.11)}), goal_clip_a=_clip(3), pool_min_displacement=0.01,
+    redraw_targets_each_update=True,
+    init_target_noise=0.05,
+    goal_noise_f=(0.005, 0.005, 0.0),
+    goal_noise_a=(0.0, 0.0, 0.0),
+    goal_clip_f=_clip(3, {2: (0.1, 0.11)}),
+    goal_clip_a=_clip(3),
+    pool_min_displacement=0.01,
     goal_state_fn=_door_goal_state,
 )
-TASKS["SawyerDoor"] = Task(env_id="SawyerDoor", core=SawyerDoorCore, observation_dim=7, **_door_common,
-                           init_target_clip=_clip(7, {6: (0.1, 0.11)}),
-                           description="close the door (handle within 2 cm of its closed position)")
-TASKS["SawyerDoorVel"] = Task(env_id="SawyerDoorVel", core=lambda render_mode=None: SawyerDoorCore(render_mode, velocity=True),
-                              observation_dim=10, **_door_common, in_paper=False,
-                              init_target_clip=_clip(10, {6: (0.1, 0.11)}),
-                              description="SawyerDoor with the handle velocity in the observation (paper App. B.1)")
+TASKS["SawyerDoor"] = Task(
+    env_id="SawyerDoor",
+    core=SawyerDoorCore,
+    observation_dim=7,
+    **_door_common,
+    init_target_clip=_clip(7, {6: (0.1, 0.11)}),
+    description="close the door (handle within 2 cm of its closed position)",
+)
+TASKS["SawyerDoorVel"] = Task(
+    env_id="SawyerDoorVel",
+    core=lambda render_mode=None: SawyerDoorCore(render_mode, velocity=True),
+    observation_dim=10,
+    **_door_common,
+    in_paper=False,
+    init_target_clip=_clip(10, {6: (0.1, 0.11)}),
+    description="SawyerDoor with the handle velocity in the observation (paper App. B.1)",
+)
 
 # Derived from the table: adding an env is one Task entry plus its core.
 ENV_IDS = tuple(env_id for env_id, task in TASKS.items() if task.in_paper)  # the paper's six tasks
@@ -1349,8 +1487,14 @@ def register_gymnasium_envs() -> None:
     for env_id, ids in GYMNASIUM_IDS.items():
         for gym_id, maker in zip(ids, ("make_env", "make_eval_env")):
             if gym_id not in gym.registry:
-                gym.register(id=gym_id, entry_point=f"{__name__}:{maker}", kwargs={"env_id": env_id},
-                             max_episode_steps=None, order_enforce=False, disable_env_checker=True)
+                gym.register(
+                    id=gym_id,
+                    entry_point=f"{__name__}:{maker}",
+                    kwargs={"env_id": env_id},
+                    max_episode_steps=None,
+                    order_enforce=False,
+                    disable_env_checker=True,
+                )
 
 
 register_gymnasium_envs()

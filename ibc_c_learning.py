@@ -58,7 +58,8 @@ class Args:
     save_model: bool = False
     """if toggled, save both agents to `runs/<run-name>/<exp-name>.cleanrl_model` (also on a crash)"""
     checkpoint_frequency: int = 50_000
-    """write a resumable checkpoint to runs/<run-name>/ every this many env steps, at the end and on SIGTERM/SIGINT/SIGUSR1 (0: never); rerunning with the same --run-name resumes"""
+    """write a resumable checkpoint to runs/<run-name>/ every this many env steps, at the end and when a signal
+    stops the run (0: never); the same command with the same --run-name resumes"""
 
     # ---- environment and budget -------------------------------------------------------------
     env_id: Annotated[str, tyro.conf.arg(help=envs_reset_free.ENV_ID_HELP)] = "FetchPush"
@@ -99,7 +100,8 @@ class Args:
     actor_loss: Literal["C", "logC"] = "C"
     """actor objective: maximise min C (official default) or log min C (the paper's form)"""
     goal_space: Literal["state", "task"] = "state"
-    """'state': the classifier's goals are whole observations (C-learning's own setting and the paper's); 'task': the task's goal coordinates phi_f / phi_a"""
+    """'state': the classifier's goals are whole observations (C-learning's own setting and the paper's);
+    'task': the task's goal coordinates phi_f / phi_a"""
     buffer_size: int = 1_000_000
     """capacity of each agent's replay buffer (transitions)"""
     random_steps: int = 10000
@@ -127,7 +129,8 @@ class Args:
     curriculum_value_samples: int = 10
     """actions sampled per pool state to estimate the value proxy in the cost"""
     value_scaling: Literal["normalized", "raw"] = "normalized"
-    """'normalized': -V*(1-gamma)*max_goal_distance/L (V and distances normalised, the units L = 5 is meant in); 'raw': -V/L literally"""
+    """'normalized': -V*(1-gamma)*max_goal_distance/L (V and distances normalised, the units L = 5 is meant
+    in); 'raw': -V/L literally"""
     matching_method: Literal["scipy", "mcmf"] = "scipy"
     """solver of Eq. (hgg): scipy's linear_sum_assignment (fast) or our min-cost max-flow (same optimum)"""
     goal_draws: int = 2
@@ -255,8 +258,9 @@ class CLearningAgent:
         return a
 
     def critic_loss(self, batch):
-        x, a, x_next = (torch.as_tensor(batch[k], dtype=torch.float32, device=self.device)
-                        for k in ("x", "action", "x_next"))
+        x, a, x_next = (
+            torch.as_tensor(batch[k], dtype=torch.float32, device=self.device) for k in ("x", "action", "x_next")
+        )
         with torch.no_grad():
             a_next, _ = self.actor.sample(x_next)  # a' ~ pi(. | s', g) from the current actor
             target_logits = self.critic_target(x_next, a_next)
@@ -292,13 +296,19 @@ class CLearningAgent:
         return losses
 
     def state_dict(self):
-        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-                "critic_target": self.critic_target.state_dict()}
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+        }
 
     def state(self) -> dict:
         """Everything a resumed run needs: networks, optimizers, the update counter."""
-        return self.state_dict() | {"actor_optimizer": self.actor_optimizer.state_dict(),
-                                    "critic_optimizer": self.critic_optimizer.state_dict(), "num_updates": self.num_updates}
+        return self.state_dict() | {
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "num_updates": self.num_updates,
+        }
 
     def load_state(self, state: dict) -> None:
         for name in ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer"):
@@ -380,8 +390,11 @@ def goal_space_view(task, goal_space: str, reference):
 
     def view(obs, mode):
         o = obs["observation"]
-        return {"observation": o, "achieved_goal": o.copy(),
-                "desired_goal": task.goal_state(obs["desired_goal"], mode, reference)}
+        return {
+            "observation": o,
+            "achieved_goal": o.copy(),
+            "desired_goal": task.goal_state(obs["desired_goal"], mode, reference),
+        }
 
     return view
 
@@ -400,8 +413,10 @@ class TrajectoryPool:
     def add(self, states: np.ndarray) -> bool:
         """Insert if the object (phi_f) or the agent (phi_a) moved during the attempt."""
         task = self.task
-        moved = max(np.linalg.norm(task.phi_f_of(states[-1]) - task.phi_f_of(states[0])),
-                    np.linalg.norm(task.phi_a_of(states[-1]) - task.phi_a_of(states[0])))
+        moved = max(
+            np.linalg.norm(task.phi_f_of(states[-1]) - task.phi_f_of(states[0])),
+            np.linalg.norm(task.phi_a_of(states[-1]) - task.phi_a_of(states[0])),
+        )
         if moved > task.pool_min_displacement:
             self.trajectories.append(np.asarray(states, dtype=np.float64))
             return True
@@ -484,8 +499,9 @@ def values_at_every_state(states, mask, value_fn, v_min):
     return values
 
 
-def match_curriculum(task, states, mask, value_fn, target_inits, target_goals, c, value_scale, v_min,
-                     method="mcmf", exhaustive=False):
+def match_curriculum(
+    task, states, mask, value_fn, target_inits, target_goals, c, value_scale, v_min, method="mcmf", exhaustive=False
+):
     """Eq. (hgg): the K pool states, one per target, that minimise the total cost of Eq.
     (hgg_cost) under Eq. (with_constraint) (each trajectory supplies at most one state).
 
@@ -504,9 +520,12 @@ def match_curriculum(task, states, mask, value_fn, target_inits, target_goals, c
     if exhaustive:
         values, n_valued = values_at_every_state(states, mask, value_fn, v_min), int(mask.sum())
     else:
-        values, n_valued = pool_values(task, states, mask, value_fn, dist, c * init_dist, value_scale, v_min,
-                                       needed=k if copies == 1 else None)
-    cost, t_star = curriculum_cost(task, states, mask, values, target_inits, target_goals, c, value_scale, dist, init_dist)
+        values, n_valued = pool_values(
+            task, states, mask, value_fn, dist, c * init_dist, value_scale, v_min, needed=k if copies == 1 else None
+        )
+    cost, t_star = curriculum_cost(
+        task, states, mask, values, target_inits, target_goals, c, value_scale, dist, init_dist
+    )
     row_traj = np.tile(np.arange(n), copies)
     rows = min_cost_matching(cost[row_traj], method=method)
     chosen = row_traj[rows]
@@ -558,15 +577,28 @@ class BidirectionalCurriculum:
             return {"update_seconds": time.perf_counter() - t0}
         states, mask = pool.padded()
         chosen, t_star, cost, valued_fraction = match_curriculum(
-            task, states, mask, value_fn, self.target_inits, self.target_goals, self.args.curriculum_c,
-            self.value_scale, -1.0 / (1.0 - self.args.gamma), self.args.matching_method)
+            task,
+            states,
+            mask,
+            value_fn,
+            self.target_inits,
+            self.target_goals,
+            self.args.curriculum_c,
+            self.value_scale,
+            -1.0 / (1.0 - self.args.gamma),
+            self.args.matching_method,
+        )
         self.forward_goals = task.phi_f_of(states[chosen, t_star])  # phi_f(s_t*) of the matched trajectory
         self.auxiliary_goals = task.phi_a_of(states[chosen, 0])  # phi_a(s_0): where that attempt started
         return {
             "cost": cost,
-            "forward_distance": float(np.mean(task.goal_distance(self.forward_goals, self.target_goals)) / self.max_goal_distance),
-            "auxiliary_distance": float(np.mean(task.goal_distance(
-                self.auxiliary_goals, task.phi_a_of(self.target_inits))) / self.max_goal_distance),
+            "forward_distance": float(
+                np.mean(task.goal_distance(self.forward_goals, self.target_goals)) / self.max_goal_distance
+            ),
+            "auxiliary_distance": float(
+                np.mean(task.goal_distance(self.auxiliary_goals, task.phi_a_of(self.target_inits)))
+                / self.max_goal_distance
+            ),
             "valued_fraction": valued_fraction,
             "update_seconds": time.perf_counter() - t0,
         }
@@ -581,7 +613,9 @@ def target_pairs(task, k, seed):
     target goals (K samples of the evaluation goals, fixed for the run, or the task's target list
     repeated to K), and the largest rho_0-to-target distance, which normalises goal distances."""
     init_obs, eval_goals = envs_reset_free.sample_initial_observations(task.env_id, k, seed=seed + 30_000)
-    target_goals = eval_goals if task.target_goals is None else task.target_goal_set(seed)[np.arange(k) % len(task.target_goals)]
+    target_goals = (
+        eval_goals if task.target_goals is None else task.target_goal_set(seed)[np.arange(k) % len(task.target_goals)]
+    )
     max_goal_distance = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], target_goals[None]).max())
     return init_obs, target_goals, max_goal_distance
 
@@ -639,13 +673,13 @@ def make_value_fn(agent: CLearningAgent, task, num_samples, gamma, goal_of, chun
         x = np.concatenate([s0[idx_i], goal_of(states[mask])], axis=1)  # goal_of: phi_f, or the whole state
         out = np.empty(len(x))
         for a in range(0, len(x), chunk):
-            xb = torch.as_tensor(x[a:a + chunk], dtype=torch.float32, device=agent.device)
+            xb = torch.as_tensor(x[a : a + chunk], dtype=torch.float32, device=agent.device)
             mu, log_std = agent.actor(xb)
             eps = torch.randn((num_samples,) + mu.shape, device=agent.device)
             act, _ = Actor.squash(mu, log_std, eps)  # (M, B, A)
             logit = logits_for_many_actions(agent.critic, xb, act).min(dim=0).values  # (M, B)
             classifier = torch.sigmoid(logit).mean(0)
-            out[a:a + chunk] = (-(1.0 - classifier) / (1.0 - gamma)).cpu().numpy()
+            out[a : a + chunk] = (-(1.0 - classifier) / (1.0 - gamma)).cpu().numpy()
         return out
 
     value_fn.goal_of = goal_of  # what the value reads of s_t: pool_values groups states on it
@@ -656,8 +690,12 @@ def goals_image(task, curriculum, size=256):
     """Curriculum figure without matplotlib: forward goals red, auxiliary goals blue, T* goals
     green and rho_0,tar black, in the task's 2-D projections.  HWC uint8."""
     fd, ad = list(task.plot_dims_f), list(task.plot_dims_a)
-    groups = [(curriculum.target_goals[:, fd], (0, 160, 0)), (task.phi_a_of(curriculum.target_inits)[:, ad], (0, 0, 0)),
-              (curriculum.forward_goals[:, fd], (220, 0, 0)), (curriculum.auxiliary_goals[:, ad], (0, 0, 220))]
+    groups = [
+        (curriculum.target_goals[:, fd], (0, 160, 0)),
+        (task.phi_a_of(curriculum.target_inits)[:, ad], (0, 0, 0)),
+        (curriculum.forward_goals[:, fd], (220, 0, 0)),
+        (curriculum.auxiliary_goals[:, ad], (0, 0, 220)),
+    ]
     pts = np.concatenate([g for g, _ in groups])
     lo, hi = pts.min(0), pts.max(0)
     span = np.maximum(hi - lo, 1e-6).max() * 1.1
@@ -666,7 +704,7 @@ def goals_image(task, curriculum, size=256):
     for p, colour in groups:
         uv = ((p - centre) / span + 0.5) * (size - 1)
         for u, v in uv.astype(int):
-            img[max(0, size - 1 - v - 2): size - v + 1, max(0, u - 2): u + 3] = colour
+            img[max(0, size - 1 - v - 2) : size - v + 1, max(0, u - 2) : u + 3] = colour
     return img
 
 
@@ -701,7 +739,9 @@ def evaluate(agent: CLearningAgent, eval_env, num_episodes, record=False, view=l
         if video:
             frames.append(env.render())
         while True:
-            obs, r, terminated, truncated, info = env.step(agent.act(agent_input(view(obs, "forward")), deterministic=True))
+            obs, r, terminated, truncated, info = env.step(
+                agent.act(agent_input(view(obs, "forward")), deterministic=True)
+            )
             ret += r  # reported only; never used for learning
             if video:
                 frames.append(env.render())
@@ -735,8 +775,9 @@ def train(args: Args, env=None, eval_env=None):
     if args.capture_video:
         os.environ.setdefault("MUJOCO_GL", "egl")
     if eval_env is None:  # rendering never changes the simulation, so a video changes no logged number
-        eval_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 10_000,
-                                                 render_mode="rgb_array" if args.capture_video else None)
+        eval_env = envs_reset_free.make_eval_env(
+            args.env_id, seed=args.seed + 10_000, render_mode="rgb_array" if args.capture_video else None
+        )
     goal_dim = task.observation_dim if args.goal_space == "state" else task.goal_dim  # the classifier's goals
     in_dim = task.observation_dim + goal_dim
     act_dim = task.action_dim
@@ -744,8 +785,10 @@ def train(args: Args, env=None, eval_env=None):
     # ---- Algorithm 1, line 1 (input): the two agents, each with its own replay buffer (no rewards stored)
     modes = ("forward", "auxiliary") if (args.auxiliary and not args.oracle) else ("forward",)
     agents = {m: CLearningAgent(in_dim, act_dim, args, device) for m in modes}
-    buffers = {m: CLearningReplayBuffer(args.buffer_size, task.observation_dim, goal_dim, act_dim,
-                                        args.relabel_next_prob, rng) for m in modes}
+    buffers = {
+        m: CLearningReplayBuffer(args.buffer_size, task.observation_dim, goal_dim, act_dim, args.relabel_next_prob, rng)
+        for m in modes
+    }
 
     # ---- T* = (rho_0,tar, rho_tar), and where the goals of Algorithm 1, line 4 come from --------
     init_obs, target_goals, max_goal_distance = target_pairs(task, args.num_curriculum_goals, args.seed)
@@ -755,8 +798,13 @@ def train(args: Args, env=None, eval_env=None):
         goal_source = TaskGoals(task, env, init_obs, rng)
     pool = TrajectoryPool(args.curriculum_pool_size, task)
     view = goal_space_view(task, args.goal_space, init_obs[0])
-    value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma,
-                             (lambda states: states) if args.goal_space == "state" else task.phi_f_of)
+    value_fn = make_value_fn(
+        agents["forward"],
+        task,
+        args.curriculum_value_samples,
+        args.gamma,
+        (lambda states: states) if args.goal_space == "state" else task.phi_f_of,
+    )
 
     # The oracle trains episodically on the evaluation task itself, so its attempts are the
     # evaluation episodes (eval horizon); reset-free attempts last the task's attempt length.
@@ -778,10 +826,24 @@ def train(args: Args, env=None, eval_env=None):
     # exactly where its checkpoint left off
     run = run_bookkeeping.Run(args, total_timesteps, EVAL_COLUMNS)
     with run:
-        saved = run.start(agents=agents, buffers=buffers, pool=pool, goal_source=goal_source, env=env,
-                          eval_env=eval_env, rng=rng, loop=lambda: dict(
-                              mode=mode, obs=obs, n_forward=n_forward, attempt=dict(attempt), eval_success=eval_success,
-                              deployed_policy_metric=deployed_policy_metric, last_eval_step=last_eval_step))
+        saved = run.start(
+            agents=agents,
+            buffers=buffers,
+            pool=pool,
+            goal_source=goal_source,
+            env=env,
+            eval_env=eval_env,
+            rng=rng,
+            loop=lambda: dict(
+                mode=mode,
+                obs=obs,
+                n_forward=n_forward,
+                attempt=dict(attempt),
+                eval_success=eval_success,
+                deployed_policy_metric=deployed_policy_metric,
+                last_eval_step=last_eval_step,
+            ),
+        )
         if saved:
             mode, obs, n_forward, eval_success = saved["mode"], saved["obs"], saved["n_forward"], saved["eval_success"]
             deployed_policy_metric, last_eval_step = saved["deployed_policy_metric"], saved["last_eval_step"]
@@ -796,15 +858,24 @@ def train(args: Args, env=None, eval_env=None):
         for global_step in run.steps():  # up to total_timesteps, included: the last pass only evaluates
             if global_step % args.eval_frequency == 0 or global_step == total_timesteps:
                 # ---- evaluation of the deployed (forward) policy --------------------------------
-                success, ret, distance, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes,
-                                                          args.capture_video, view)
+                success, ret, distance, frames = evaluate(
+                    agents["forward"], eval_env, args.num_eval_episodes, args.capture_video, view
+                )
                 # Eq. (arl): the policy deployed during (last_eval_step, global_step] is the one
                 # evaluated at last_eval_step, so that interval is charged 1 - its success.
                 if global_step > last_eval_step:
                     deployed_policy_metric += (1.0 - eval_success) * (global_step - last_eval_step)
                 last_eval_step, eval_success = global_step, success
-                run.evaluation(global_step, {"success_rate": success, "return": ret, "normalized_distance": distance,
-                                             "deployed_policy_metric": deployed_policy_metric}, frames)
+                run.evaluation(
+                    global_step,
+                    {
+                        "success_rate": success,
+                        "return": ret,
+                        "normalized_distance": distance,
+                        "deployed_policy_metric": deployed_policy_metric,
+                    },
+                    frames,
+                )
             if global_step == total_timesteps:
                 break
             agent, buffer = agents[mode], buffers[mode]
@@ -819,9 +890,13 @@ def train(args: Args, env=None, eval_env=None):
                 run.record_losses(mode, agent.update(buffer.sample(args.batch_size), global_step))
 
             next_obs, _reward, terminated, truncated, info = env.step(action)  # line 7; the reward is never used
-            for key, value in (("obs", obs["observation"]), ("ag", seen["achieved_goal"]),
-                               ("action", action), ("next_obs", next_obs["observation"]),
-                               ("next_ag", view(next_obs, mode)["achieved_goal"])):
+            for key, value in (
+                ("obs", obs["observation"]),
+                ("ag", seen["achieved_goal"]),
+                ("action", action),
+                ("next_obs", next_obs["observation"]),
+                ("next_ag", view(next_obs, mode)["achieved_goal"]),
+            ):
                 attempt[key].append(value)
             obs = next_obs  # line 10: s <- s'
 
@@ -831,7 +906,8 @@ def train(args: Args, env=None, eval_env=None):
             hard_reset = truncated and not args.oracle
             if succeeded or len(attempt["action"]) >= attempt_length or truncated or terminated:
                 buffer.add_attempt(  # line 8, for the whole attempt
-                    *(np.asarray(attempt[k]) for k in ("obs", "ag", "action", "next_obs", "next_ag")))
+                    *(np.asarray(attempt[k]) for k in ("obs", "ag", "action", "next_obs", "next_ag"))
+                )
                 run.attempt(global_step + 1, mode, succeeded, len(attempt["action"]))
                 if mode == "forward":
                     n_forward += 1
@@ -938,8 +1014,9 @@ def logits_for_many_actions(classifier, x, actions):
     m, b, a = actions.shape
     if not isinstance(classifier, FusedClassifier):
         return classifier(x.expand(m, *x.shape).reshape(m * b, -1), actions.reshape(m * b, a)).view(-1, m, b)
-    with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16,
-                        enabled=getattr(classifier, "runs_in_bf16", False)):
+    with torch.autocast(
+        device_type=x.device.type, dtype=torch.bfloat16, enabled=getattr(classifier, "runs_in_bf16", False)
+    ):
         first = classifier.layers[0]
         n_x = x.shape[-1]
         h_state = torch.baddbmm(first.bias, x.unsqueeze(0).expand(classifier.num_c, *x.shape), first.weight[:, :n_x])
@@ -1035,7 +1112,9 @@ def check_args(args: Args) -> list:
     if args.w_clipping <= 0:
         errors.append(f"--w-clipping must be positive, got {args.w_clipping}")
     if args.oracle and (args.always_auxiliary or not args.auxiliary):
-        errors.append("--oracle is episodic single-agent C-learning: it takes neither --always-auxiliary nor --no-auxiliary")
+        errors.append(
+            "--oracle is episodic single-agent C-learning: it takes neither --always-auxiliary nor --no-auxiliary"
+        )
     if args.oracle and args.curriculum:
         errors.append("--oracle trains on the evaluation goals: it takes no --curriculum")
     return errors

@@ -59,7 +59,8 @@ class Args:
     save_model: bool = False
     """if toggled, save both agents to `runs/<run-name>/<exp-name>.cleanrl_model` (also on a crash)"""
     checkpoint_frequency: int = 50_000
-    """write a resumable checkpoint to runs/<run-name>/ every this many env steps, at the end and on SIGTERM/SIGINT/SIGUSR1 (0: never); rerunning with the same --run-name resumes"""
+    """write a resumable checkpoint to runs/<run-name>/ every this many env steps, at the end and when a signal
+    stops the run (0: never); the same command with the same --run-name resumes"""
 
     # ---- environment and budget -------------------------------------------------------------
     env_id: Annotated[str, tyro.conf.arg(help=envs_reset_free.ENV_ID_HELP)] = "FetchPush"
@@ -128,7 +129,8 @@ class Args:
     curriculum_value_samples: int = 10
     """actions sampled per pool state to estimate V(s0, g) = E_a[min Q] in the cost"""
     value_scaling: Literal["normalized", "raw"] = "normalized"
-    """'normalized': -V*(1-gamma)*max_goal_distance/L (V and distances normalised, the units L = 5 is meant in); 'raw': -V/L literally"""
+    """'normalized': -V*(1-gamma)*max_goal_distance/L (V and distances normalised, the units L = 5 is meant
+    in); 'raw': -V/L literally"""
     matching_method: Literal["scipy", "mcmf"] = "scipy"
     """solver of Eq. (hgg): scipy's linear_sum_assignment (fast) or our min-cost max-flow (same optimum)"""
     goal_draws: int = 2
@@ -217,8 +219,12 @@ class SACAgent:
         self.args, self.device = args, device
         self.actor = Actor(in_dim, act_dim, args.trunk_dim, args.actor_hidden_dim, args.actor_hidden_depth).to(device)
         critic = FusedCritic if args.fused_critic else Critic  # the same function, FusedCritic faster (speed machinery)
-        self.critic = critic(in_dim, act_dim, args.trunk_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
-        self.critic_target = critic(in_dim, act_dim, args.trunk_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
+        self.critic = critic(in_dim, act_dim, args.trunk_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(
+            device
+        )
+        self.critic_target = critic(
+            in_dim, act_dim, args.trunk_dim, args.critic_hidden_dim, args.critic_hidden_depth
+        ).to(device)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         if args.bf16:  # --bf16: every forward of the three networks under bfloat16 autocast, outputs in float32
@@ -241,8 +247,10 @@ class SACAgent:
 
     def update(self, batch: dict, global_step: int) -> dict:
         args = self.args
-        x, a, r, x_next = (torch.as_tensor(batch[k], dtype=torch.float32, device=self.device)
-                           for k in ("x", "action", "reward", "x_next"))
+        x, a, r, x_next = (
+            torch.as_tensor(batch[k], dtype=torch.float32, device=self.device)
+            for k in ("x", "action", "reward", "x_next")
+        )
         losses = {}
         # ---- critic: y = r + gamma * (min Q'(s', a') - alpha log pi(a'|s')) --------------------
         # No (1 - done) mask: in the reset-free stream an attempt that reaches its goal does not
@@ -273,7 +281,9 @@ class SACAgent:
             # target.  A plain float update, outside autograd: no graph is kept across steps.
             entropy = -logp.detach().mean()
             entropy_gap = (entropy - self.target_entropy).item()
-            self.alpha = float(np.clip(self.alpha - args.temperature_lr * entropy_gap, args.min_temperature, args.init_temperature))
+            self.alpha = float(
+                np.clip(self.alpha - args.temperature_lr * entropy_gap, args.min_temperature, args.init_temperature)
+            )
             losses.update(actor_loss=actor_loss.detach(), alpha=torch.tensor(self.alpha), entropy=entropy)
 
         if global_step % args.critic_target_update_frequency == 0:
@@ -284,13 +294,20 @@ class SACAgent:
         return losses
 
     def state_dict(self):
-        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-                "critic_target": self.critic_target.state_dict(), "alpha": self.alpha}
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "alpha": self.alpha,
+        }
 
     def state(self) -> dict:
         """Everything a resumed run needs: networks, optimizers, temperature, the update counter."""
-        return self.state_dict() | {"actor_optimizer": self.actor_optimizer.state_dict(),
-                                    "critic_optimizer": self.critic_optimizer.state_dict(), "num_updates": self.num_updates}
+        return self.state_dict() | {
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+            "num_updates": self.num_updates,
+        }
 
     def load_state(self, state: dict) -> None:
         for name in ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer"):
@@ -343,8 +360,14 @@ class HERReplayBuffer:
     def add_attempt(self, obs, ag, goal, action, next_obs, next_ag):
         n = len(action)
         idx = np.arange(self.total, self.total + n) % self.capacity
-        for name, value in (("obs", obs), ("ag", ag), ("goal", goal), ("action", action),
-                            ("next_obs", next_obs), ("next_ag", next_ag)):
+        for name, value in (
+            ("obs", obs),
+            ("ag", ag),
+            ("goal", goal),
+            ("action", action),
+            ("next_obs", next_obs),
+            ("next_ag", next_ag),
+        ):
             getattr(self, name)[idx] = value
         self.attempt_end[idx] = self.total + n - 1
         self.total += n
@@ -386,8 +409,10 @@ class TrajectoryPool:
     def add(self, states: np.ndarray) -> bool:
         """Insert if the object (phi_f) or the agent (phi_a) moved during the attempt."""
         task = self.task
-        moved = max(np.linalg.norm(task.phi_f_of(states[-1]) - task.phi_f_of(states[0])),
-                    np.linalg.norm(task.phi_a_of(states[-1]) - task.phi_a_of(states[0])))
+        moved = max(
+            np.linalg.norm(task.phi_f_of(states[-1]) - task.phi_f_of(states[0])),
+            np.linalg.norm(task.phi_a_of(states[-1]) - task.phi_a_of(states[0])),
+        )
         if moved > task.pool_min_displacement:
             self.trajectories.append(np.asarray(states, dtype=np.float64))
             return True
@@ -470,8 +495,9 @@ def values_at_every_state(states, mask, value_fn, v_min):
     return values
 
 
-def match_curriculum(task, states, mask, value_fn, target_inits, target_goals, c, value_scale, v_min,
-                     method="mcmf", exhaustive=False):
+def match_curriculum(
+    task, states, mask, value_fn, target_inits, target_goals, c, value_scale, v_min, method="mcmf", exhaustive=False
+):
     """Eq. (hgg): the K pool states, one per target, that minimise the total cost of Eq.
     (hgg_cost) under Eq. (with_constraint) (each trajectory supplies at most one state).
 
@@ -490,9 +516,12 @@ def match_curriculum(task, states, mask, value_fn, target_inits, target_goals, c
     if exhaustive:
         values, n_valued = values_at_every_state(states, mask, value_fn, v_min), int(mask.sum())
     else:
-        values, n_valued = pool_values(task, states, mask, value_fn, dist, c * init_dist, value_scale, v_min,
-                                       needed=k if copies == 1 else None)
-    cost, t_star = curriculum_cost(task, states, mask, values, target_inits, target_goals, c, value_scale, dist, init_dist)
+        values, n_valued = pool_values(
+            task, states, mask, value_fn, dist, c * init_dist, value_scale, v_min, needed=k if copies == 1 else None
+        )
+    cost, t_star = curriculum_cost(
+        task, states, mask, values, target_inits, target_goals, c, value_scale, dist, init_dist
+    )
     row_traj = np.tile(np.arange(n), copies)
     rows = min_cost_matching(cost[row_traj], method=method)
     chosen = row_traj[rows]
@@ -544,15 +573,28 @@ class BidirectionalCurriculum:
             return {"update_seconds": time.perf_counter() - t0}
         states, mask = pool.padded()
         chosen, t_star, cost, valued_fraction = match_curriculum(
-            task, states, mask, value_fn, self.target_inits, self.target_goals, self.args.curriculum_c,
-            self.value_scale, -1.0 / (1.0 - self.args.gamma), self.args.matching_method)
+            task,
+            states,
+            mask,
+            value_fn,
+            self.target_inits,
+            self.target_goals,
+            self.args.curriculum_c,
+            self.value_scale,
+            -1.0 / (1.0 - self.args.gamma),
+            self.args.matching_method,
+        )
         self.forward_goals = task.phi_f_of(states[chosen, t_star])  # phi_f(s_t*) of the matched trajectory
         self.auxiliary_goals = task.phi_a_of(states[chosen, 0])  # phi_a(s_0): where that attempt started
         return {
             "cost": cost,
-            "forward_distance": float(np.mean(task.goal_distance(self.forward_goals, self.target_goals)) / self.max_goal_distance),
-            "auxiliary_distance": float(np.mean(task.goal_distance(
-                self.auxiliary_goals, task.phi_a_of(self.target_inits))) / self.max_goal_distance),
+            "forward_distance": float(
+                np.mean(task.goal_distance(self.forward_goals, self.target_goals)) / self.max_goal_distance
+            ),
+            "auxiliary_distance": float(
+                np.mean(task.goal_distance(self.auxiliary_goals, task.phi_a_of(self.target_inits)))
+                / self.max_goal_distance
+            ),
             "valued_fraction": valued_fraction,
             "update_seconds": time.perf_counter() - t0,
         }
@@ -567,7 +609,9 @@ def target_pairs(task, k, seed):
     target goals (K samples of the evaluation goals, fixed for the run, or the task's target list
     repeated to K), and the largest rho_0-to-target distance, which normalises goal distances."""
     init_obs, eval_goals = envs_reset_free.sample_initial_observations(task.env_id, k, seed=seed + 30_000)
-    target_goals = eval_goals if task.target_goals is None else task.target_goal_set(seed)[np.arange(k) % len(task.target_goals)]
+    target_goals = (
+        eval_goals if task.target_goals is None else task.target_goal_set(seed)[np.arange(k) % len(task.target_goals)]
+    )
     max_goal_distance = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], target_goals[None]).max())
     return init_obs, target_goals, max_goal_distance
 
@@ -616,12 +660,12 @@ def make_value_fn(agent: SACAgent, task, num_samples, gamma, chunk=512):
         x = np.concatenate([s0[idx_i], task.phi_f_of(s0)[idx_i], goals], axis=1)
         out = np.empty(len(x))
         for a in range(0, len(x), chunk):
-            xb = torch.as_tensor(x[a:a + chunk], dtype=torch.float32, device=agent.device)
+            xb = torch.as_tensor(x[a : a + chunk], dtype=torch.float32, device=agent.device)
             mu, log_std = agent.actor(xb)
             eps = torch.randn((num_samples,) + mu.shape, device=agent.device)
             act, _ = Actor.squash(mu, log_std, eps)  # (M, B, A): the actor runs once per state
             q = q_values_for_many_actions(agent.critic, xb, act).min(dim=0).values  # (M, B)
-            out[a:a + chunk] = q.mean(0).clamp(-1.0 / (1.0 - gamma), 0.0).cpu().numpy()
+            out[a : a + chunk] = q.mean(0).clamp(-1.0 / (1.0 - gamma), 0.0).cpu().numpy()
         return out
 
     value_fn.goal_of = task.phi_f_of  # what the value reads of s_t: pool_values groups states on it
@@ -632,8 +676,12 @@ def goals_image(task, curriculum, size=256):
     """Curriculum figure without matplotlib: forward goals red, auxiliary goals blue, T* goals
     green and rho_0,tar black, in the task's 2-D projections.  HWC uint8."""
     fd, ad = list(task.plot_dims_f), list(task.plot_dims_a)
-    groups = [(curriculum.target_goals[:, fd], (0, 160, 0)), (task.phi_a_of(curriculum.target_inits)[:, ad], (0, 0, 0)),
-              (curriculum.forward_goals[:, fd], (220, 0, 0)), (curriculum.auxiliary_goals[:, ad], (0, 0, 220))]
+    groups = [
+        (curriculum.target_goals[:, fd], (0, 160, 0)),
+        (task.phi_a_of(curriculum.target_inits)[:, ad], (0, 0, 0)),
+        (curriculum.forward_goals[:, fd], (220, 0, 0)),
+        (curriculum.auxiliary_goals[:, ad], (0, 0, 220)),
+    ]
     pts = np.concatenate([g for g, _ in groups])
     lo, hi = pts.min(0), pts.max(0)
     span = np.maximum(hi - lo, 1e-6).max() * 1.1
@@ -642,7 +690,7 @@ def goals_image(task, curriculum, size=256):
     for p, colour in groups:
         uv = ((p - centre) / span + 0.5) * (size - 1)
         for u, v in uv.astype(int):
-            img[max(0, size - 1 - v - 2): size - v + 1, max(0, u - 2): u + 3] = colour
+            img[max(0, size - 1 - v - 2) : size - v + 1, max(0, u - 2) : u + 3] = colour
     return img
 
 
@@ -701,17 +749,27 @@ def train(args: Args, env=None, eval_env=None):
     if args.capture_video:
         os.environ.setdefault("MUJOCO_GL", "egl")
     if eval_env is None:  # rendering never changes the simulation, so a video changes no logged number
-        eval_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 10_000,
-                                                 render_mode="rgb_array" if args.capture_video else None)
+        eval_env = envs_reset_free.make_eval_env(
+            args.env_id, seed=args.seed + 10_000, render_mode="rgb_array" if args.capture_video else None
+        )
     in_dim = task.observation_dim + 2 * task.goal_dim
     act_dim = task.action_dim
 
     # ---- Algorithm 1, line 1 (input): the two agents, each with its own HER buffer -------------
     modes = ("forward", "auxiliary") if (args.auxiliary and not args.oracle) else ("forward",)
     agents = {m: SACAgent(in_dim, act_dim, args, device) for m in modes}
-    buffers = {m: HERReplayBuffer(args.buffer_size, task.observation_dim, task.goal_dim, act_dim,
-                                  lambda ag, g, m=m: env.compute_reward(ag, g, {"mode": m}), args.her_future_k, rng)
-               for m in modes}
+    buffers = {
+        m: HERReplayBuffer(
+            args.buffer_size,
+            task.observation_dim,
+            task.goal_dim,
+            act_dim,
+            lambda ag, g, m=m: env.compute_reward(ag, g, {"mode": m}),
+            args.her_future_k,
+            rng,
+        )
+        for m in modes
+    }
 
     # ---- T* = (rho_0,tar, rho_tar), and where the goals of Algorithm 1, line 4 come from --------
     init_obs, target_goals, max_goal_distance = target_pairs(task, args.num_curriculum_goals, args.seed)
@@ -742,10 +800,24 @@ def train(args: Args, env=None, eval_env=None):
     # exactly where its checkpoint left off
     run = run_bookkeeping.Run(args, total_timesteps, EVAL_COLUMNS)
     with run:
-        saved = run.start(agents=agents, buffers=buffers, pool=pool, goal_source=goal_source, env=env,
-                          eval_env=eval_env, rng=rng, loop=lambda: dict(
-                              mode=mode, obs=obs, n_forward=n_forward, attempt=dict(attempt), eval_success=eval_success,
-                              deployed_policy_metric=deployed_policy_metric, last_eval_step=last_eval_step))
+        saved = run.start(
+            agents=agents,
+            buffers=buffers,
+            pool=pool,
+            goal_source=goal_source,
+            env=env,
+            eval_env=eval_env,
+            rng=rng,
+            loop=lambda: dict(
+                mode=mode,
+                obs=obs,
+                n_forward=n_forward,
+                attempt=dict(attempt),
+                eval_success=eval_success,
+                deployed_policy_metric=deployed_policy_metric,
+                last_eval_step=last_eval_step,
+            ),
+        )
         if saved:
             mode, obs, n_forward, eval_success = saved["mode"], saved["obs"], saved["n_forward"], saved["eval_success"]
             deployed_policy_metric, last_eval_step = saved["deployed_policy_metric"], saved["last_eval_step"]
@@ -765,8 +837,11 @@ def train(args: Args, env=None, eval_env=None):
                 if global_step > last_eval_step:
                     deployed_policy_metric += (1.0 - eval_success) * (global_step - last_eval_step)
                 last_eval_step, eval_success = global_step, success
-                run.evaluation(global_step, {"success_rate": success, "return": ret,
-                                             "deployed_policy_metric": deployed_policy_metric}, frames)
+                run.evaluation(
+                    global_step,
+                    {"success_rate": success, "return": ret, "deployed_policy_metric": deployed_policy_metric},
+                    frames,
+                )
             if global_step == total_timesteps:
                 break
             agent, buffer = agents[mode], buffers[mode]
@@ -780,9 +855,14 @@ def train(args: Args, env=None, eval_env=None):
                 run.record_losses(mode, agent.update(buffer.sample(args.batch_size), global_step))
 
             next_obs, reward, terminated, truncated, info = env.step(action)  # line 7: s', r
-            for key, value in (("obs", obs["observation"]), ("ag", obs["achieved_goal"]), ("goal", obs["desired_goal"]),
-                               ("action", action), ("next_obs", next_obs["observation"]),
-                               ("next_ag", next_obs["achieved_goal"])):
+            for key, value in (
+                ("obs", obs["observation"]),
+                ("ag", obs["achieved_goal"]),
+                ("goal", obs["desired_goal"]),
+                ("action", action),
+                ("next_obs", next_obs["observation"]),
+                ("next_ag", next_obs["achieved_goal"]),
+            ):
                 attempt[key].append(value)
             obs = next_obs  # line 10: s <- s'
 
@@ -791,7 +871,8 @@ def train(args: Args, env=None, eval_env=None):
             hard_reset = truncated and not args.oracle
             if succeeded or len(attempt["action"]) >= attempt_length or truncated or terminated:
                 buffer.add_attempt(  # line 8, for the whole attempt
-                    *(np.asarray(attempt[k]) for k in ("obs", "ag", "goal", "action", "next_obs", "next_ag")))
+                    *(np.asarray(attempt[k]) for k in ("obs", "ag", "goal", "action", "next_obs", "next_ag"))
+                )
                 run.attempt(global_step + 1, mode, succeeded, len(attempt["action"]))
                 if mode == "forward":
                     n_forward += 1
@@ -904,8 +985,9 @@ def q_values_for_many_actions(critic, x, actions):
     m, b, a = actions.shape
     if not isinstance(critic, FusedCritic):
         return critic(x.expand(m, *x.shape).reshape(m * b, -1), actions.reshape(m * b, a)).view(-1, m, b)
-    with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16,
-                        enabled=getattr(critic, "runs_in_bf16", False)):
+    with torch.autocast(
+        device_type=x.device.type, dtype=torch.bfloat16, enabled=getattr(critic, "runs_in_bf16", False)
+    ):
         first = critic.heads[0]
         t = critic.trunk(x)  # (B, trunk)
         n_t = t.shape[-1]
@@ -989,8 +1071,17 @@ def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_mi
 # =============================================================================================
 # Flag checks (bookkeeping: skip on a first read); the checks both scripts share are in run_bookkeeping.py
 # =============================================================================================
-CURRICULUM_FLAGS = ("curriculum_pool_size", "num_curriculum_goals", "curriculum_update_frequency", "curriculum_c",
-                    "lipschitz_l", "curriculum_value_samples", "value_scaling", "matching_method", "goal_draws")
+CURRICULUM_FLAGS = (
+    "curriculum_pool_size",
+    "num_curriculum_goals",
+    "curriculum_update_frequency",
+    "curriculum_c",
+    "lipschitz_l",
+    "curriculum_value_samples",
+    "value_scaling",
+    "matching_method",
+    "goal_draws",
+)
 EVAL_COLUMNS = ["success_rate", "return", "deployed_policy_metric", "auxiliary_ratio"]  # eval.csv after step, time
 
 
@@ -1007,9 +1098,13 @@ def check_args(args: Args) -> list:
         defaults = Args()
         changed = [f"--{n.replace('_', '-')}" for n in CURRICULUM_FLAGS if getattr(args, n) != getattr(defaults, n)]
         if changed:
-            errors.append(f"--oracle trains on the evaluation goals without a curriculum: it takes no {', '.join(changed)}")
+            errors.append(
+                f"--oracle trains on the evaluation goals without a curriculum: it takes no {', '.join(changed)}"
+            )
     if args.oracle and (args.always_auxiliary or not args.auxiliary):
-        errors.append("--oracle is episodic single-agent SAC+HER: it takes neither --always-auxiliary nor --no-auxiliary")
+        errors.append(
+            "--oracle is episodic single-agent SAC+HER: it takes neither --always-auxiliary nor --no-auxiliary"
+        )
     return errors
 
 

@@ -47,8 +47,17 @@ RUNS = "runs"  # every run lives in runs/<run name>/ under the working directory
 CHECKPOINT_FORMAT = 3
 # Flags that may differ when a run is resumed: they change where and what is logged, not what is
 # learned.  --total-timesteps may grow (the run is extended).
-RESUMABLE_CHANGES = {"total_timesteps", "run_name", "track", "wandb_project_name", "wandb_entity", "capture_video",
-                     "save_model", "checkpoint_frequency", "log_frequency"}
+RESUMABLE_CHANGES = {
+    "total_timesteps",
+    "run_name",
+    "track",
+    "wandb_project_name",
+    "wandb_entity",
+    "capture_video",
+    "save_model",
+    "checkpoint_frequency",
+    "log_frequency",
+}
 PROGRESS_SECONDS = 30.0  # a progress line at least this often, whatever --log-frequency says
 MAX_NAME = 200  # characters of a run or experiment name (file names end at 255)
 
@@ -77,8 +86,12 @@ def code_version(path: str = __file__) -> dict:
         head = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=30)
         if head.returncode != 0:
             return unknown
-        status = subprocess.run(["git", "-C", here, "status", "--porcelain", "--untracked-files=no"],
-                                capture_output=True, text=True, timeout=30)
+        status = subprocess.run(
+            ["git", "-C", here, "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
     except (OSError, subprocess.SubprocessError):
         return unknown
     dirty = bool(status.stdout.strip()) if status.returncode == 0 else None
@@ -129,12 +142,21 @@ class Run:
                     saved = self._restore(load_checkpoint(path))
                     break
                 except Exception as err:  # noqa: BLE001 -- a checkpoint that verifies but does not fit
-                    raise RunError(f"{path} verifies but does not restore ({type(err).__name__}: {err}): "
-                                   "choose another --run-name") from err
-            print(f"warning: {path} is damaged ({problem}); kept as {os.path.basename(path)}.damaged, "
-                  "trying the one before it", file=sys.stderr, flush=True)
+                    raise RunError(
+                        f"{path} verifies but does not restore ({type(err).__name__}: {err}): choose another --run-name"
+                    ) from err
+            print(
+                f"warning: {path} is damaged ({problem}); kept as {os.path.basename(path)}.damaged, "
+                "trying the one before it",
+                file=sys.stderr,
+                flush=True,
+            )
             os.replace(path, path + ".damaged")
-        if saved is None and glob.glob(os.path.join(self.dir, "checkpoint_*.pt.damaged")) and not list_checkpoints(self.dir):
+        if (
+            saved is None
+            and glob.glob(os.path.join(self.dir, "checkpoint_*.pt.damaged"))
+            and not list_checkpoints(self.dir)
+        ):
             raise RunError(f"no checkpoint of {self.dir} verifies: nothing to resume from; choose another --run-name")
         if saved is not None:
             self.resume_step = self.last_checkpoint_step = checkpoint_step(path)
@@ -161,10 +183,12 @@ class Run:
     def _banner(self, resumed_from):
         threads = torch.get_num_threads()
         device = "cuda" if torch.cuda.is_available() and self.args.cuda else "cpu"
-        how = (f"resuming from step {self.resume_step} ({os.path.basename(resumed_from)})" if resumed_from
-               else "new run")
-        print(f"run {self.dir}: {how} | {self.args.env_id}, {self.total_timesteps} steps | device {device}, "
-              f"{threads} torch thread{'s' * (threads != 1)} | watch it: tensorboard --logdir {RUNS}", flush=True)
+        how = f"resuming from step {self.resume_step} ({os.path.basename(resumed_from)})" if resumed_from else "new run"
+        print(
+            f"run {self.dir}: {how} | {self.args.env_id}, {self.total_timesteps} steps | device {device}, "
+            f"{threads} torch thread{'s' * (threads != 1)} | watch it: tensorboard --logdir {RUNS}",
+            flush=True,
+        )
         if resumed_from:  # the line a resumed run's log and the tests look for
             print(f"resuming {self.dir} from step {self.resume_step} ({os.path.basename(resumed_from)})", flush=True)
 
@@ -185,8 +209,11 @@ class Run:
                 last_print = time.time()
             due = step > self.resume_step and step % max(args.checkpoint_frequency, 1) == 0
             final = step == self.total_timesteps
-            if args.checkpoint_frequency and (due or final or self.stop.received is not None) \
-                    and self.last_checkpoint_step != step:
+            if (
+                args.checkpoint_frequency
+                and (due or final or self.stop.received is not None)
+                and self.last_checkpoint_step != step
+            ):
                 self.save_checkpoint(step)
             self.step = step
             if self.stop.received is not None:
@@ -210,22 +237,37 @@ class Run:
     def save_checkpoint(self, step: int) -> str:
         """Everything the loop needs to continue at ``step`` as if nothing happened."""
         for name, agent in self.parts.get("agents", {}).items():  # a checkpoint is always a good one to go back to
-            check_finite({net: torch.cat([t.detach().flatten().float() for t in weights.values()])
-                          for net, weights in agent.state_dict().items() if isinstance(weights, dict)},
-                         f"{name} agent's weights")
+            check_finite(
+                {
+                    net: torch.cat([t.detach().flatten().float() for t in weights.values()])
+                    for net, weights in agent.state_dict().items()
+                    if isinstance(weights, dict)
+                },
+                f"{name} agent's weights",
+            )
         self.log.flush()  # the csv rows up to this step are on disk before the checkpoint that counts them
-        ckpt = {"step": step, "args": asdict(self.args), "parts": to_plain(state_of(self.parts)),
-                "loop": to_plain(self.loop_state()), "run": {"losses": self.losses, "log": to_plain(self.log.state())},
-                "rng": {"python": to_plain(random.getstate()), "numpy": to_plain(np.random.get_state()),
-                        "torch": torch.get_rng_state(),
-                        "cuda": torch.cuda.get_rng_state_all() if self.on_cuda else []}}
+        ckpt = {
+            "step": step,
+            "args": asdict(self.args),
+            "parts": to_plain(state_of(self.parts)),
+            "loop": to_plain(self.loop_state()),
+            "run": {"losses": self.losses, "log": to_plain(self.log.state())},
+            "rng": {
+                "python": to_plain(random.getstate()),
+                "numpy": to_plain(np.random.get_state()),
+                "torch": torch.get_rng_state(),
+                "cuda": torch.cuda.get_rng_state_all() if self.on_cuda else [],
+            },
+        }
         try:
             with self.stop.held_back():  # a second signal waits until the checkpoint is whole
                 self.last_checkpoint = write_checkpoint(self.dir, step, ckpt)
         except OSError as err:
             good = latest_good_checkpoint(self.dir)
-            raise RunError(f"cannot write a checkpoint to {self.dir}: {err.strerror or err}"
-                           + (f"; the last good one, {good}, is untouched" if good else "")) from err
+            raise RunError(
+                f"cannot write a checkpoint to {self.dir}: {err.strerror or err}"
+                + (f"; the last good one, {good}, is untouched" if good else "")
+            ) from err
         self.last_checkpoint_step = step
         return self.last_checkpoint
 
@@ -254,8 +296,10 @@ class Run:
             self.lock.release()
         if self.diverged is not None:
             good = latest_good_checkpoint(self.dir)
-            raise Diverged(f"{self.diverged}; " + (f"last good checkpoint: {good}" if good
-                                                   else f"no checkpoint to go back to in {self.dir}")) from err
+            raise Diverged(
+                f"{self.diverged}; "
+                + (f"last good checkpoint: {good}" if good else f"no checkpoint to go back to in {self.dir}")
+            ) from err
         if isinstance(err, OSError):
             raise RunError(f"{getattr(err, 'filename', None) or self.dir}: {err.strerror or err}") from err
         return False
@@ -306,21 +350,30 @@ class RunLog:
         if args.track:
             import wandb
 
-            wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
-                       config=vars(args), name=run_name, save_code=True)
+            wandb.init(
+                project=args.wandb_project_name,
+                entity=args.wandb_entity,
+                sync_tensorboard=True,
+                config=vars(args),
+                name=run_name,
+                save_code=True,
+            )
         self.writer = SummaryWriter(run_dir, purge_step=resume_step or None)
         if not resume_step:
             table = "\n".join(f"|{k}|{v}|" for k, v in asdict(args).items())
             self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + table)
             config = asdict(args) | {"checkpoint_format": CHECKPOINT_FORMAT} | code_version()
-            write_atomic(os.path.join(run_dir, "run_config.json"), json.dumps(config, indent=1))  # what a resume is checked against
+            write_atomic(
+                os.path.join(run_dir, "run_config.json"), json.dumps(config, indent=1)
+            )  # what a resume is checked against
         self.video_dir = f"videos/{run_name}" if args.capture_video else None
         if self.video_dir:
             os.makedirs(self.video_dir, exist_ok=True)
         self.eval_columns = ["step", "wall_seconds"] + list(eval_columns)
         self.eval_csv = open_csv(os.path.join(run_dir, "eval.csv"), ",".join(self.eval_columns), resume_step)
-        self.attempts_csv = open_csv(os.path.join(run_dir, "attempts.csv"), "step,mode,succeeded,length",
-                                     resume_step + 1)
+        self.attempts_csv = open_csv(
+            os.path.join(run_dir, "attempts.csv"), "step,mode,succeeded,length", resume_step + 1
+        )
         self.total_timesteps = total_timesteps
         self.start_time = time.time()
         self.last_log = (resume_step, self.start_time)  # the last progress line, for the recent SPS and ETA
@@ -329,8 +382,12 @@ class RunLog:
         self.eval_success = float("nan")
 
     def state(self) -> dict:
-        return {"recent_modes": list(self.recent_modes), "recent_forward_success": list(self.recent_forward_success),
-                "eval_success": self.eval_success, "elapsed": time.time() - self.start_time}
+        return {
+            "recent_modes": list(self.recent_modes),
+            "recent_forward_success": list(self.recent_forward_success),
+            "eval_success": self.eval_success,
+            "elapsed": time.time() - self.start_time,
+        }
 
     def load_state(self, state: dict) -> None:
         self.recent_modes.extend(state["recent_modes"])
@@ -353,8 +410,13 @@ class RunLog:
         tensorboard, the video of the first episode, and an [eval] line."""
         values = dict(metrics, auxiliary_ratio=self.auxiliary_ratio())
         self.eval_success = metrics["success_rate"]
-        self.eval_csv.write(",".join([str(step), f"{time.time() - self.start_time:.1f}"]
-                                     + [f"{values[c]:.6g}" for c in self.eval_columns[2:]]) + "\n")
+        self.eval_csv.write(
+            ",".join(
+                [str(step), f"{time.time() - self.start_time:.1f}"]
+                + [f"{values[c]:.6g}" for c in self.eval_columns[2:]]
+            )
+            + "\n"
+        )
         self.eval_csv.flush()
         for key, value in metrics.items():
             self.writer.add_scalar(f"eval/{key}", value, step)
@@ -367,10 +429,16 @@ class RunLog:
                 import wandb
 
                 wandb.log({"videos/eval": wandb.Video(path, format="mp4")}, commit=False)
-        shown = {"success_rate": ("success", ".2f"), "return": ("return", "7.2f"),
-                 "normalized_distance": ("normalized distance", ".3f"), "deployed_policy_metric": ("D(A)", ".0f")}
-        print(f"[eval] step {step:>9d} | " + " | ".join(f"{shown[k][0]} {v:{shown[k][1]}}" for k, v in metrics.items()),
-              flush=True)
+        shown = {
+            "success_rate": ("success", ".2f"),
+            "return": ("return", "7.2f"),
+            "normalized_distance": ("normalized distance", ".3f"),
+            "deployed_policy_metric": ("D(A)", ".0f"),
+        }
+        print(
+            f"[eval] step {step:>9d} | " + " | ".join(f"{shown[k][0]} {v:{shown[k][1]}}" for k, v in metrics.items()),
+            flush=True,
+        )
 
     def curriculum(self, step, stats: dict, image):
         for key, value in stats.items():
@@ -394,8 +462,12 @@ class RunLog:
         recent_sps = (step - self.last_log[0]) / max(now - self.last_log[1], 1e-9)  # the ETA from recent speed
         self.last_log = (step, now)
         eta = format_duration((self.total_timesteps - step) / recent_sps) if recent_sps > 0 else "?"
-        print(f"step {step:>9d}/{self.total_timesteps} | SPS {sps:5d} | ETA {eta} | eval success {self.eval_success:.2f} | "
-              f"forward attempt success {fwd_success:.2f} | auxiliary ratio {self.auxiliary_ratio():.2f}", flush=True)
+        print(
+            f"step {step:>9d}/{self.total_timesteps} | SPS {sps:5d} | ETA {eta} | "
+            f"eval success {self.eval_success:.2f} | "
+            f"forward attempt success {fwd_success:.2f} | auxiliary ratio {self.auxiliary_ratio():.2f}",
+            flush=True,
+        )
 
     def flush(self):
         for f in (self.eval_csv, self.attempts_csv):
@@ -435,7 +507,9 @@ def write_atomic(path: str, text: str) -> None:
 
 def format_duration(seconds: float) -> str:
     seconds = int(seconds)
-    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
+    return (
+        f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
+    )
 
 
 # =============================================================================================
@@ -455,8 +529,10 @@ class RunLock:
             fcntl.flock(self.file, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             self.file.close()
-            raise RunError(f"{run_dir} is in use by process {lock_holder(run_dir) or '?'}: "
-                           "one process per run (wait for it, or choose another --run-name)") from None
+            raise RunError(
+                f"{run_dir} is in use by process {lock_holder(run_dir) or '?'}: "
+                "one process per run (wait for it, or choose another --run-name)"
+            ) from None
         except OSError as err:
             self.file.close()
             raise RunError(f"cannot lock {self.path}: {err.strerror or err}") from err
@@ -503,8 +579,9 @@ class StopSignals:
         handled = [getattr(signal, n) for n in names if hasattr(signal, n)]
         if threading.current_thread() is threading.main_thread():  # signals reach the main thread only
             # a signal started ignored stays ignored: `nohup python ... &` survives a closed terminal
-            self.previous = {sig: signal.signal(sig, self._handle) for sig in handled
-                             if signal.getsignal(sig) is not signal.SIG_IGN}
+            self.previous = {
+                sig: signal.signal(sig, self._handle) for sig in handled if signal.getsignal(sig) is not signal.SIG_IGN
+            }
 
     def _handle(self, signum, frame):
         urgent = (signal.SIGINT, signal.SIGTERM)
@@ -533,9 +610,12 @@ class StopSignals:
 
     def report(self, step, last_checkpoint, args, run_name):
         resume = "run the same command to resume)" if args.run_name else f"resume with --run-name {run_name})"
-        print(f"stopped by {signal.Signals(self.received).name} at step {step}: logs closed"
-              + (", model saved" if args.save_model else "")
-              + (f", checkpoint {last_checkpoint} (" + resume if last_checkpoint else ""), flush=True)
+        print(
+            f"stopped by {signal.Signals(self.received).name} at step {step}: logs closed"
+            + (", model saved" if args.save_model else "")
+            + (f", checkpoint {last_checkpoint} (" + resume if last_checkpoint else ""),
+            flush=True,
+        )
 
 
 def save_model(run_dir, args, agents):
@@ -556,9 +636,13 @@ def load_trained(path: str) -> dict:
     checkpoint the evaluation env continues where the run's own evaluations were, so the same
     number of episodes repeats the run's last evaluation exactly."""
     if os.path.isdir(path):
-        found = latest_good_checkpoint(path) or next(iter(sorted(glob.glob(os.path.join(path, "*.cleanrl_model")))), None)
+        found = latest_good_checkpoint(path) or next(
+            iter(sorted(glob.glob(os.path.join(path, "*.cleanrl_model")))), None
+        )
         if found is None:
-            raise RunError(f"{path} holds no checkpoint that verifies and no saved model (--save-model): nothing to evaluate")
+            raise RunError(
+                f"{path} holds no checkpoint that verifies and no saved model (--save-model): nothing to evaluate"
+            )
         path = found
     if not os.path.isfile(path):
         raise RunError(f"--evaluate {path}: no such run directory, checkpoint or model file")
@@ -567,8 +651,13 @@ def load_trained(path: str) -> dict:
         if problem is not None:
             raise RunError(f"{path} is damaged ({problem})")
         ckpt = load_checkpoint(path)
-        return {"args": ckpt["args"], "agents": ckpt["parts"]["agents"], "eval_env": ckpt["parts"]["eval_env"],
-                "source": path, "step": ckpt["step"]}
+        return {
+            "args": ckpt["args"],
+            "agents": ckpt["parts"]["agents"],
+            "eval_env": ckpt["parts"]["eval_env"],
+            "source": path,
+            "step": ckpt["step"],
+        }
     try:
         model = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 -- whatever torch says, the file is not a model of ours
@@ -580,7 +669,7 @@ def load_trained(path: str) -> dict:
 # Checkpoint files: atomic, with a sha256 digest beside each, the last two kept
 # =============================================================================================
 def checkpoint_step(path: str) -> int:
-    return int(os.path.basename(path)[len("checkpoint_"):-len(".pt")])
+    return int(os.path.basename(path)[len("checkpoint_") : -len(".pt")])
 
 
 def list_checkpoints(run_dir: str) -> list:
@@ -661,8 +750,10 @@ def to_plain(x):
     """numpy -> tagged torch tensors and python scalars, so that a checkpoint loads with
     weights_only=True and every numpy array comes back as one (torch tensors stay tensors)."""
     if isinstance(x, np.ndarray):
-        return {"__ndarray__": torch.from_numpy(np.ascontiguousarray(x.astype(np.int64) if x.dtype == np.uint32 else x)),
-                "dtype": str(x.dtype)}
+        return {
+            "__ndarray__": torch.from_numpy(np.ascontiguousarray(x.astype(np.int64) if x.dtype == np.uint32 else x)),
+            "dtype": str(x.dtype),
+        }
     if isinstance(x, np.generic):
         return x.item()
     if isinstance(x, dict):
@@ -722,8 +813,10 @@ def check_resume(args, check_lock=True) -> list:
     latest = latest_checkpoint(run_dir)
     config = os.path.join(run_dir, "run_config.json")
     if latest is None or not os.path.exists(config):
-        return [f"{run_dir} already exists and holds no checkpoint: choose another --run-name "
-                "(a finished or foreign run is never mixed into)"]
+        return [
+            f"{run_dir} already exists and holds no checkpoint: choose another --run-name "
+            "(a finished or foreign run is never mixed into)"
+        ]
     try:
         with open(config) as f:
             saved = json.load(f)
@@ -733,20 +826,27 @@ def check_resume(args, check_lock=True) -> list:
         return [f"{config} is damaged ({err}): choose another --run-name"]
     layout = saved.pop("checkpoint_format", 1)
     if layout != CHECKPOINT_FORMAT:
-        return [f"{run_dir} was checkpointed by another version of this script (checkpoint format {layout}, "
-                f"this one reads {CHECKPOINT_FORMAT}): choose another --run-name"]
+        return [
+            f"{run_dir} was checkpointed by another version of this script (checkpoint format {layout}, "
+            f"this one reads {CHECKPOINT_FORMAT}): choose another --run-name"
+        ]
     for key in ("git_commit", "git_dirty"):  # the code that ran; benchmarks/reproduce.py checks it
         saved.pop(key, None)
     new = json.loads(json.dumps(asdict(args)))
     defaults = json.loads(json.dumps(asdict(type(args)())))  # a flag added since the run started had its default
     saved = defaults | saved
-    errors = [f"--{k.replace('_', '-')} {new.get(k)} contradicts {saved.get(k)} of the checkpointed run {run_dir}: "
-              "resume with the same flags, or choose another --run-name"
-              for k in sorted(set(saved) | set(new)) if k not in RESUMABLE_CHANGES and saved.get(k) != new.get(k)]
+    errors = [
+        f"--{k.replace('_', '-')} {new.get(k)} contradicts {saved.get(k)} of the checkpointed run {run_dir}: "
+        "resume with the same flags, or choose another --run-name"
+        for k in sorted(set(saved) | set(new))
+        if k not in RESUMABLE_CHANGES and saved.get(k) != new.get(k)
+    ]
     total = args.total_timesteps or envs_reset_free.get_task(args.env_id).total_timesteps
     if total < checkpoint_step(latest):
-        errors.append(f"--total-timesteps {total} is below the checkpoint's step {checkpoint_step(latest)}: "
-                      "a run is never shortened")
+        errors.append(
+            f"--total-timesteps {total} is below the checkpoint's step {checkpoint_step(latest)}: "
+            "a run is never shortened"
+        )
     return errors
 
 
@@ -755,8 +855,13 @@ def check_resume(args, check_lock=True) -> list:
 # =============================================================================================
 # integer flags that may be zero; every other integer flag must be positive
 MAY_BE_ZERO = {"seed", "checkpoint_frequency", "random_steps", "learning_starts", "her_future_k", "goal_draws"}
-UPPER_BOUNDS = {"num_eval_episodes": 100_000, "critic_hidden_depth": 64, "actor_hidden_depth": 64,
-                "trunk_dim": 100_000, "curriculum_value_samples": 10_000}  # network widths, buffer and pool sizes: bounded by memory
+UPPER_BOUNDS = {
+    "num_eval_episodes": 100_000,
+    "critic_hidden_depth": 64,
+    "actor_hidden_depth": 64,
+    "trunk_dim": 100_000,
+    "curriculum_value_samples": 10_000,
+}  # network widths, buffer and pool sizes: bounded by memory
 
 
 def available_memory_bytes() -> int:
@@ -779,8 +884,15 @@ def check_memory(args, bytes_per_transition: Callable) -> list:
     task = envs_reset_free.get_task(args.env_id)
     agents = 1 if (args.oracle or not args.auxiliary) else 2
     buffers = agents * args.buffer_size * bytes_per_transition(task)
-    curriculum = 0 if not args.curriculum else 4 * 8 * args.curriculum_pool_size * (task.attempt_length + 1) * (
-        args.num_curriculum_goals + task.observation_dim)
+    curriculum = (
+        0
+        if not args.curriculum
+        else 4
+        * 8
+        * args.curriculum_pool_size
+        * (task.attempt_length + 1)
+        * (args.num_curriculum_goals + task.observation_dim)
+    )
     width = max(args.critic_hidden_dim, args.actor_hidden_dim)
     depth = max(args.critic_hidden_depth, args.actor_hidden_depth)
     # actor, two Q heads, two target heads; 4-byte weights, each with Adam's two moments
@@ -788,15 +900,21 @@ def check_memory(args, bytes_per_transition: Callable) -> list:
     available = available_memory_bytes()
     errors = []
     if buffers > available:
-        errors.append(f"--buffer-size {args.buffer_size} needs {buffers / 2**30:.1f} GiB for {agents} replay buffer(s), "
-                      f"more than the {available / 2**30:.1f} GiB available")
+        errors.append(
+            f"--buffer-size {args.buffer_size} needs {buffers / 2**30:.1f} GiB for {agents} replay buffer(s), "
+            f"more than the {available / 2**30:.1f} GiB available"
+        )
     if networks > available:
-        errors.append(f"--critic-hidden-dim {args.critic_hidden_dim} / --actor-hidden-dim {args.actor_hidden_dim} need "
-                      f"{networks / 2**30:.1f} GiB of networks, more than the {available / 2**30:.1f} GiB available")
+        errors.append(
+            f"--critic-hidden-dim {args.critic_hidden_dim} / --actor-hidden-dim {args.actor_hidden_dim} need "
+            f"{networks / 2**30:.1f} GiB of networks, more than the {available / 2**30:.1f} GiB available"
+        )
     if curriculum > available:
-        errors.append(f"--curriculum-pool-size {args.curriculum_pool_size} with --num-curriculum-goals "
-                      f"{args.num_curriculum_goals} needs {curriculum / 2**30:.1f} GiB per curriculum update, "
-                      f"more than the {available / 2**30:.1f} GiB available")
+        errors.append(
+            f"--curriculum-pool-size {args.curriculum_pool_size} with --num-curriculum-goals "
+            f"{args.num_curriculum_goals} needs {curriculum / 2**30:.1f} GiB per curriculum update, "
+            f"more than the {available / 2**30:.1f} GiB available"
+        )
     return errors
 
 
@@ -837,10 +955,13 @@ def check_args(args, bytes_per_transition: Callable) -> list:
     if not 0 <= args.seed < 2**32:
         errors.append(f"--seed must be in [0, 2**32 - 1] (numpy's seed range), got {args.seed}")
     for flag, name in (("--exp-name", args.exp_name), ("--run-name", args.run_name)):
-        if name is not None and (not name or "/" in name or os.sep in name or ".." in name or name.startswith(".")
-                                 or len(name) > MAX_NAME):
-            errors.append(f"{flag} {name[:60]!r} must be a plain name of at most {MAX_NAME} characters: "
-                          "no path separators, no leading '.', no '..'")
+        if name is not None and (
+            not name or "/" in name or os.sep in name or ".." in name or name.startswith(".") or len(name) > MAX_NAME
+        ):
+            errors.append(
+                f"{flag} {name[:60]!r} must be a plain name of at most {MAX_NAME} characters: "
+                "no path separators, no leading '.', no '..'"
+            )
     if not errors and args.run_name and os.path.lexists(os.path.join(RUNS, args.run_name)):
         errors += check_resume(args)
     if os.path.exists(RUNS) and not os.path.isdir(RUNS):
@@ -851,8 +972,10 @@ def check_args(args, bytes_per_transition: Callable) -> list:
         errors.append(f"--total-timesteps must be positive, got {args.total_timesteps}")
     total = args.total_timesteps or envs_reset_free.get_task(args.env_id).total_timesteps
     if total <= args.learning_starts:
-        errors.append(f"--total-timesteps {total} is not above --learning-starts {args.learning_starts}: "
-                      "no gradient step would ever run")
+        errors.append(
+            f"--total-timesteps {total} is not above --learning-starts {args.learning_starts}: "
+            "no gradient step would ever run"
+        )
     if not errors:
         errors += check_memory(args, bytes_per_transition)
     if args.batch_size > args.buffer_size:
@@ -867,8 +990,10 @@ def check_args(args, bytes_per_transition: Callable) -> list:
     if args.curriculum_c < 0:
         errors.append(f"--curriculum-c must be >= 0, got {args.curriculum_c}")
     if args.curriculum and args.num_curriculum_goals > args.curriculum_pool_size:
-        errors.append(f"--num-curriculum-goals {args.num_curriculum_goals} exceeds --curriculum-pool-size "
-                      f"{args.curriculum_pool_size}: the matching needs at least K candidate trajectories")
+        errors.append(
+            f"--num-curriculum-goals {args.num_curriculum_goals} exceeds --curriculum-pool-size "
+            f"{args.curriculum_pool_size}: the matching needs at least K candidate trajectories"
+        )
     if args.always_auxiliary and not args.auxiliary:
         errors.append("--always-auxiliary contradicts --no-auxiliary")
     return errors
@@ -907,8 +1032,10 @@ def main(args_class, train: Callable, check_script_args: Callable, argv=None):
         print(f"error: {err}", file=sys.stderr)
         sys.exit(1)
     except KeyboardInterrupt:
-        print("error: stopped at once by a second signal (the last checkpoint written is the one to resume from)",
-              file=sys.stderr)
+        print(
+            "error: stopped at once by a second signal (the last checkpoint written is the one to resume from)",
+            file=sys.stderr,
+        )
         sys.exit(130)
     if run["stopped_by"]:
         sys.exit(128 + run["stopped_by"])

@@ -61,7 +61,9 @@ def bench(env_id, samples, bf16, repeats, size, distinct, full=False):
     init_obs, goals = envs_reset_free.sample_initial_observations(env_id, k, seed=args.seed + 30_000)
     tg = goals if task.target_goals is None else task.target_goal_set(args.seed)[np.arange(k) % len(task.target_goals)]
     max_goal_distance = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], tg[None]).max())
-    agent = ibc_sac_continuous.SACAgent(task.observation_dim + 2 * task.goal_dim, task.action_dim, args, torch.device("cpu"))
+    agent = ibc_sac_continuous.SACAgent(
+        task.observation_dim + 2 * task.goal_dim, task.action_dim, args, torch.device("cpu")
+    )
     value_fn = ibc_sac_continuous.make_value_fn(agent, task, samples, args.gamma)
     timed = [0.0]  # value-pass seconds of the current update (it may call value_fn twice)
 
@@ -75,12 +77,24 @@ def bench(env_id, samples, bf16, repeats, size, distinct, full=False):
 
     totals, fractions = [], []
     for _ in range(repeats):
-        cur = ibc_sac_continuous.BidirectionalCurriculum(task, args, init_obs, tg, max_goal_distance, np.random.default_rng(1))
+        cur = ibc_sac_continuous.BidirectionalCurriculum(
+            task, args, init_obs, tg, max_goal_distance, np.random.default_rng(1)
+        )
         if full:  # the value pass on every pool state: the reference the pruned pass is compared with
             t0 = time.perf_counter()
             states, mask = pool.padded()
-            ibc_sac_continuous.match_curriculum(task, states, mask, timed_value_fn, cur.target_inits, tg, args.curriculum_c,
-                               cur.value_scale, -1.0 / (1.0 - args.gamma), exhaustive=True)
+            ibc_sac_continuous.match_curriculum(
+                task,
+                states,
+                mask,
+                timed_value_fn,
+                cur.target_inits,
+                tg,
+                args.curriculum_c,
+                cur.value_scale,
+                -1.0 / (1.0 - args.gamma),
+                exhaustive=True,
+            )
             out = {"update_seconds": time.perf_counter() - t0, "valued_fraction": 1.0}
         else:
             out = cur.update(pool, timed_value_fn)
@@ -93,7 +107,9 @@ def bench(env_id, samples, bf16, repeats, size, distinct, full=False):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env-ids", nargs="+", default=list(envs_reset_free.ALL_ENV_IDS), choices=envs_reset_free.ALL_ENV_IDS)
+    p.add_argument(
+        "--env-ids", nargs="+", default=list(envs_reset_free.ALL_ENV_IDS), choices=envs_reset_free.ALL_ENV_IDS
+    )
     p.add_argument("--samples", type=int, nargs="+", default=[10, 1])
     p.add_argument("--bf16", choices=["off", "on", "both"], default="both")
     p.add_argument("--repeats", type=int, default=3)

@@ -52,17 +52,25 @@ def main():
                 agent, args = make_agent(task, fused, bf16)
                 speed = updates_per_second(agent, batch, a.updates)
                 results.setdefault((fused, bf16), []).append((speed, value_pass_seconds(agent, args, task, rng)))
-    print(f"{a.env_id}, 512x3, batch 512, {a.updates} updates, median of {a.repeats} interleaved repeats, "
-          f"torch threads {torch.get_num_threads()}")
+    print(
+        f"{a.env_id}, 512x3, batch 512, {a.updates} updates, median of {a.repeats} interleaved repeats, "
+        f"torch threads {torch.get_num_threads()}"
+    )
     print("| critic | precision | SAC updates/s | value pass, 2000 states x 10 actions |")
     print("|---|---|---|---|")
     med = {}
     for (fused, bf16), values in results.items():
         med[fused, bf16] = float(np.median([v for v, _ in values]))
-        print(f"| {'FusedCritic (default)' if fused else 'Critic (--no-fused-critic)'} | {'bf16' if bf16 else 'fp32'} | "
-              f"{med[fused, bf16]:.1f} | {np.median([s for _, s in values]):.3f} s |")
-    print(f"fused / plain: fp32 x{med[True, False] / med[False, False]:.3f}, bf16 x{med[True, True] / med[False, True]:.3f}; "
-          f"bf16 speed-up: fused x{med[True, True] / med[True, False]:.2f}, plain x{med[False, True] / med[False, False]:.2f}")
+        print(
+            f"| {'FusedCritic (default)' if fused else 'Critic (--no-fused-critic)'} | {'bf16' if bf16 else 'fp32'} | "
+            f"{med[fused, bf16]:.1f} | {np.median([s for _, s in values]):.3f} s |"
+        )
+    print(
+        f"fused / plain: fp32 x{med[True, False] / med[False, False]:.3f}, "
+        f"bf16 x{med[True, True] / med[False, True]:.3f}; "
+        f"bf16 speed-up: fused x{med[True, True] / med[True, False]:.2f}, "
+        f"plain x{med[False, True] / med[False, False]:.2f}"
+    )
 
 
 if __name__ == "__main__":

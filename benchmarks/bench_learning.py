@@ -44,9 +44,20 @@ def main():
         env["OMP_NUM_THREADS"] = "1"
     procs, t0 = [], time.time()
     for seed in a.seeds:
-        cmd = [sys.executable, os.path.join(ROOT, a.script), "--env-id", a.env_id, "--seed", str(seed),
-               "--total-timesteps", str(a.total_timesteps), "--eval-frequency", str(a.eval_frequency),
-               "--exp-name", exp] + extra
+        cmd = [
+            sys.executable,
+            os.path.join(ROOT, a.script),
+            "--env-id",
+            a.env_id,
+            "--seed",
+            str(seed),
+            "--total-timesteps",
+            str(a.total_timesteps),
+            "--eval-frequency",
+            str(a.eval_frequency),
+            "--exp-name",
+            exp,
+        ] + extra
         log = open(os.path.join(workdir, f"{exp}_{a.env_id}_seed{seed}.log"), "w")
         print("running:", " ".join(cmd[1:]), flush=True)
         proc = subprocess.Popen(cmd, cwd=workdir, env=env, stdout=log, stderr=subprocess.STDOUT)

@@ -28,7 +28,6 @@ import tempfile
 import time
 
 import numpy as np
-
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -43,13 +42,21 @@ class TextbookSACAgent:
 
     def __init__(self, in_dim, act_dim, args, device):
         self.args, self.device = args, device
-        self.actor = ibc_sac_continuous.Actor(in_dim, act_dim, args.trunk_dim, args.actor_hidden_dim, args.actor_hidden_depth).to(device)
+        self.actor = ibc_sac_continuous.Actor(
+            in_dim, act_dim, args.trunk_dim, args.actor_hidden_dim, args.actor_hidden_depth
+        ).to(device)
 
         def q_net():
-            return nn.Sequential(nn.Linear(in_dim + act_dim, args.critic_hidden_dim), nn.ReLU(),
-                                 *[m for _ in range(args.critic_hidden_depth - 1)
-                                   for m in (nn.Linear(args.critic_hidden_dim, args.critic_hidden_dim), nn.ReLU())],
-                                 nn.Linear(args.critic_hidden_dim, 1)).to(device)
+            return nn.Sequential(
+                nn.Linear(in_dim + act_dim, args.critic_hidden_dim),
+                nn.ReLU(),
+                *[
+                    m
+                    for _ in range(args.critic_hidden_depth - 1)
+                    for m in (nn.Linear(args.critic_hidden_dim, args.critic_hidden_dim), nn.ReLU())
+                ],
+                nn.Linear(args.critic_hidden_dim, 1),
+            ).to(device)
 
         self.q1, self.q2, self.q1_t, self.q2_t = q_net(), q_net(), q_net(), q_net()
         self.q1_t.load_state_dict(self.q1.state_dict())
@@ -96,9 +103,12 @@ class TextbookSACAgent:
 def random_batch(task, batch_size, rng):
     """A SAC batch of the task's shapes with random contents (speed does not depend on them)."""
     in_dim = task.observation_dim + 2 * task.goal_dim
-    return {"x": rng.normal(size=(batch_size, in_dim)), "x_next": rng.normal(size=(batch_size, in_dim)),
-            "action": rng.uniform(-1, 1, (batch_size, task.action_dim)),
-            "reward": -rng.integers(0, 2, batch_size).astype(np.float32)}
+    return {
+        "x": rng.normal(size=(batch_size, in_dim)),
+        "x_next": rng.normal(size=(batch_size, in_dim)),
+        "action": rng.uniform(-1, 1, (batch_size, task.action_dim)),
+        "reward": -rng.integers(0, 2, batch_size).astype(np.float32),
+    }
 
 
 def updates_per_second(agent, batch, steps):
@@ -123,9 +133,18 @@ def run(name, extra, a, module=ibc_sac_continuous):
         return update_speed(TextbookSACAgent, a, a.steps)
     if name == "fused":
         return update_speed(ibc_sac_continuous.SACAgent, a, a.steps)
-    args = module.Args(env_id=a.env_id, total_timesteps=a.learning_starts + a.steps, learning_starts=a.learning_starts,
-                       random_steps=min(400, a.learning_starts), eval_frequency=10**9, num_eval_episodes=1,
-                       log_frequency=100, seed=a.seed, checkpoint_frequency=0, **extra)
+    args = module.Args(
+        env_id=a.env_id,
+        total_timesteps=a.learning_starts + a.steps,
+        learning_starts=a.learning_starts,
+        random_steps=min(400, a.learning_starts),
+        eval_frequency=10**9,
+        num_eval_episodes=1,
+        log_frequency=100,
+        seed=a.seed,
+        checkpoint_frequency=0,
+        **extra,
+    )
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     with contextlib.redirect_stdout(io.StringIO()):  # the run's own progress lines would bury the figures
@@ -149,22 +168,37 @@ def main():
     p.add_argument("--repeats", type=int, default=1, help="interleaved repeats; the median is reported")
     a = p.parse_args()
     if a.steps % 100 or a.learning_starts % 100 or a.steps < 100:
-        p.error(f"--steps {a.steps} and --learning-starts {a.learning_starts} must be multiples of 100 (steps >= 100): "
-                "the SPS is read from log points every 100 steps")
+        p.error(
+            f"--steps {a.steps} and --learning-starts {a.learning_starts} must be multiples of 100 (steps >= 100): "
+            "the SPS is read from log points every 100 steps"
+        )
     os.chdir(tempfile.mkdtemp(prefix="ibc_bench_speed_"))  # tensorboard logs go to a scratch dir
-    configs = [("ibc", dict(curriculum_update_frequency=a.curriculum_update_frequency)),
-               ("naive", dict(curriculum=False, auxiliary=False)),
-               ("fused", {}), ("textbook", {})]
+    configs = [
+        ("ibc", dict(curriculum_update_frequency=a.curriculum_update_frequency)),
+        ("naive", dict(curriculum=False, auxiliary=False)),
+        ("fused", {}),
+        ("textbook", {}),
+    ]
     if a.bf16:
-        configs += [("ibc-bf16", dict(curriculum_update_frequency=a.curriculum_update_frequency, bf16=True)),
-                    ("naive-bf16", dict(curriculum=False, auxiliary=False, bf16=True))]
+        configs += [
+            ("ibc-bf16", dict(curriculum_update_frequency=a.curriculum_update_frequency, bf16=True)),
+            ("naive-bf16", dict(curriculum=False, auxiliary=False, bf16=True)),
+        ]
     if a.c_learning:
-        same = dict(critic_hidden_dim=256, critic_hidden_depth=2, actor_hidden_dim=256, actor_hidden_depth=2,
-                    batch_size=256, curriculum=False)
+        same = dict(
+            critic_hidden_dim=256,
+            critic_hidden_depth=2,
+            actor_hidden_dim=256,
+            actor_hidden_depth=2,
+            batch_size=256,
+            curriculum=False,
+        )
         sps_c = run("c-learning", same, a, module=ibc_c_learning)
         sps_s = run("sac", same, a, module=ibc_sac_continuous)
-        print(f"{a.env_id}, 2x256 MLPs, batch 256, no curriculum: C-learning {sps_c:.2f} env steps/s, "
-              f"SAC {sps_s:.2f} env steps/s, ratio C/SAC = {sps_c / sps_s:.3f}")
+        print(
+            f"{a.env_id}, 2x256 MLPs, batch 256, no curriculum: C-learning {sps_c:.2f} env steps/s, "
+            f"SAC {sps_s:.2f} env steps/s, ratio C/SAC = {sps_c / sps_s:.3f}"
+        )
         return
     if a.only:
         configs = [c for c in configs if c[0] in a.only]
@@ -173,16 +207,21 @@ def main():
         for name, extra in configs:
             runs[name].append(run(name, extra, a))
             unit = "SAC updates/s (no env)" if name in ("fused", "textbook") else "env steps/s (update phase)"
-            print(f"{name:12s} {runs[name][-1]:7.2f} {unit}, {a.steps} steps, repeat {r + 1}, "
-                  f"torch threads {torch.get_num_threads()}", flush=True)
+            print(
+                f"{name:12s} {runs[name][-1]:7.2f} {unit}, {a.steps} steps, repeat {r + 1}, "
+                f"torch threads {torch.get_num_threads()}",
+                flush=True,
+            )
     sps = {name: sorted(v)[len(v) // 2] for name, v in runs.items()}
     print()
     if "ibc" in sps and "naive" in sps:
         print(f"{a.env_id}: IBC / naive = {sps['ibc'] / sps['naive']:.3f} (median of {a.repeats})")
     if "fused" in sps and "textbook" in sps:
         ratios = [n / t for n, t in zip(runs["fused"], runs["textbook"])]
-        print(f"{a.env_id}: SAC updates/s, ours / textbook = {sps['fused'] / sps['textbook']:.3f} (medians); per repeat "
-              + ", ".join(f"{x:.3f}" for x in ratios))
+        print(
+            f"{a.env_id}: SAC updates/s, ours / textbook = {sps['fused'] / sps['textbook']:.3f} (medians); per repeat "
+            + ", ".join(f"{x:.3f}" for x in ratios)
+        )
     if {"ibc", "naive", "ibc-bf16", "naive-bf16"} <= set(sps):
         print(f"bf16 speed-up: IBC x{sps['ibc-bf16'] / sps['ibc']:.2f}, naive x{sps['naive-bf16'] / sps['naive']:.2f}")
 

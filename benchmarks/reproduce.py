@@ -74,8 +74,12 @@ VARIANTS = {
     "c-learning-curriculum": ("ibc_c_learning.py", ["--curriculum"]),
 }
 VARIANT_LABELS = {
-    "ibc": "IBC", "ibc-no-bidirectional": "IBC w/o bidirectional", "naive": "w/o bidirectional & auxiliary (naive)",
-    "fbrl": "FBRL", "oracle": "oracle RL", "c-learning": "IBC with C-learning",
+    "ibc": "IBC",
+    "ibc-no-bidirectional": "IBC w/o bidirectional",
+    "naive": "w/o bidirectional & auxiliary (naive)",
+    "fbrl": "FBRL",
+    "oracle": "oracle RL",
+    "c-learning": "IBC with C-learning",
     "c-learning-curriculum": "IBC with C-learning + curriculum",
 }
 # the paper's figures: (variants, env ids)
@@ -89,21 +93,51 @@ PRESETS = {
 }
 # exit codes of a run stopped by a signal (it checkpointed and resumes): SIGHUP, SIGINT, SIGUSR1, SIGUSR2, SIGTERM
 INTERRUPTED = {129, 130, 138, 140, 143}
-CPU_FLAGS = ["--critic-hidden-dim", "256", "--critic-hidden-depth", "2", "--actor-hidden-dim", "256",
-             "--actor-hidden-depth", "2", "--batch-size", "256", "--eval-frequency", "5000"]
+CPU_FLAGS = [
+    "--critic-hidden-dim",
+    "256",
+    "--critic-hidden-depth",
+    "2",
+    "--actor-hidden-dim",
+    "256",
+    "--actor-hidden-depth",
+    "2",
+    "--batch-size",
+    "256",
+    "--eval-frequency",
+    "5000",
+]
 # Flags of the scripts that the sweep sets itself, so --extra-flags may not: the sweep option to
 # use instead.  A second value would either be ignored or silently change what a run's name says.
 SWEEP_FLAGS = {
-    "seed": "--seeds", "env-id": "--env-ids", "total-timesteps": "--total-timesteps",
+    "seed": "--seeds",
+    "env-id": "--env-ids",
+    "total-timesteps": "--total-timesteps",
     "run-name": "--runs-dir (the sweep names every run itself; another --runs-dir keeps two sweeps apart)",
-    **{flag: "--variants" for name in ("curriculum", "auxiliary", "always-auxiliary", "oracle")
-       for flag in (name, f"no-{name}")},
+    **{
+        flag: "--variants"
+        for name in ("curriculum", "auxiliary", "always-auxiliary", "oracle")
+        for flag in (name, f"no-{name}")
+    },
 }
 # What the scripts write into a run's directory before its first checkpoint (the csv logs, the
 # flags, tensorboard's events, the lock of the live process, and the temporary names they write
 # under before renaming).  A directory with no checkpoint and nothing else holds nothing to resume.
-BEFORE_FIRST_CHECKPOINT = ("eval.csv", "attempts.csv", "eval.csv.tmp", "attempts.csv.tmp", "run_config.json",
-                           "run.lock", "events.out.tfevents.*", "checkpoint_*.pt.tmp")
+BEFORE_FIRST_CHECKPOINT = (
+    "eval.csv",
+    "attempts.csv",
+    "eval.csv.tmp",
+    "attempts.csv.tmp",
+    "run_config.json",
+    "run_config.json.tmp",
+    "run.lock",
+    "events.out.tfevents.*",
+    "checkpoint_*.pt.tmp",
+    "checkpoint_*.pt.sha256",
+    "checkpoint_*.pt.sha256.tmp",
+    "*.cleanrl_model",
+    "*.cleanrl_model.tmp",
+)
 # Deployed-policy success rates that other groups published on the two EARL tasks, means over 5
 # seeds, from the EARL benchmark's released evaluation numbers and RISC's released data.  Each
 # entry is (low, high): where the two sources' means differ, the range between them.  Those
@@ -131,11 +165,13 @@ EARL_MARKS = (250_000, 500_000, 1_000_000)  # the steps of the 'earl' table
 @dataclass
 class Args:
     figure: Literal["main", "ablation", "reward-free", "auxiliary-ratio", "earl"] = "ablation"
-    """which figure of the paper (or 'earl': IBC and naive RL on the two EARL tasks): its preset gives the variants and env ids"""
+    """which figure of the paper (or 'earl': IBC and naive RL on the two EARL tasks): its preset gives the
+    variants and env ids"""
     env_ids: Optional[list[str]] = None
     """override the preset's env ids"""
     variants: Optional[list[str]] = None
-    """override the preset's variants (ibc, ibc-no-bidirectional, naive, fbrl, oracle, c-learning, c-learning-curriculum)"""
+    """override the preset's variants (ibc, ibc-no-bidirectional, naive, fbrl, oracle, c-learning,
+    c-learning-curriculum)"""
     seeds: list[int] = dataclasses.field(default_factory=lambda: [1, 2, 3, 4, 5])
     """seeds of every (env, variant)"""
     scale: Literal["paper", "cpu"] = "paper"
@@ -143,7 +179,8 @@ class Args:
     total_timesteps: Optional[int] = None
     """override the budget of every run"""
     extra_flags: str = ""
-    """flags passed through to every run, as one string, e.g. "--bf16 --num-eval-episodes 10" (not the flags the sweep sets: seed, env id, run name, budget, variant)"""
+    """flags passed through to every run, as one string, e.g. "--bf16 --num-eval-episodes 10" (not the flags
+    the sweep sets: seed, env id, run name, budget, variant)"""
     executor: Literal["local", "slurm"] = "local"
     """'local': a pool of --workers processes here; 'slurm': one submitit array job"""
     workers: int = 1
@@ -162,7 +199,8 @@ class Args:
     plot: bool = False
     """plot the runs that exist (no training)"""
     from_dir: Annotated[Optional[str], tyro.conf.arg(name="from", metavar="DIR")] = None
-    """--plot: read DIR/<run-name>.csv (the eval files kept with the figures, e.g. figures/ablation_eval) instead of <runs-dir>/<run-name>/eval.csv"""
+    """--plot: read DIR/<run-name>.csv (the eval files kept with the figures, e.g. figures/ablation_eval)
+    instead of <runs-dir>/<run-name>/eval.csv"""
     timeout_min: int = 24 * 60
     """slurm: time limit of one task, minutes"""
     partition: Optional[str] = None
@@ -191,7 +229,9 @@ def check_extra_flags(extra: list[str]) -> None:
             continue
         name = token[2:].split("=", 1)[0].replace("_", "-")
         if name in SWEEP_FLAGS:
-            raise ValueError(f"--extra-flags may not set --{name}: the sweep sets it for every run; use {SWEEP_FLAGS[name]}")
+            raise ValueError(
+                f"--extra-flags may not set --{name}: the sweep sets it for every run; use {SWEEP_FLAGS[name]}"
+            )
 
 
 def expand(args: Args) -> list[Run]:
@@ -212,9 +252,21 @@ def expand(args: Args) -> list[Run]:
             script, flags = VARIANTS[variant]
             for seed in args.seeds:
                 name = f"{env_id}__{variant}__{args.scale}__s{seed}{suffix}"
-                cmd = [sys.executable, os.path.join(ROOT, script), "--env-id", env_id, "--seed", str(seed),
-                       "--run-name", name, "--total-timesteps", str(budget), *flags,
-                       *(CPU_FLAGS if args.scale == "cpu" else []), *extra]
+                cmd = [
+                    sys.executable,
+                    os.path.join(ROOT, script),
+                    "--env-id",
+                    env_id,
+                    "--seed",
+                    str(seed),
+                    "--run-name",
+                    name,
+                    "--total-timesteps",
+                    str(budget),
+                    *flags,
+                    *(CPU_FLAGS if args.scale == "cpu" else []),
+                    *extra,
+                ]
                 runs.append(Run(env_id, variant, seed, name, tuple(cmd), budget))
     return runs
 
@@ -304,12 +356,20 @@ def claim_run_dir(run: Run, runs_dir: str) -> bool:
         if glob.glob(os.path.join(run_dir, "checkpoint_*.pt")):
             return True
         entries = sorted(os.listdir(run_dir))
-        foreign = [e for e in entries if not (os.path.isfile(os.path.join(run_dir, e)) and not
-                                              os.path.islink(os.path.join(run_dir, e)) and
-                                              any(fnmatch(e, p) for p in BEFORE_FIRST_CHECKPOINT))]
+        foreign = [
+            e
+            for e in entries
+            if not (
+                os.path.isfile(os.path.join(run_dir, e))
+                and not os.path.islink(os.path.join(run_dir, e))
+                and any(fnmatch(e, p) for p in BEFORE_FIRST_CHECKPOINT)
+            )
+        ]
         if foreign:
-            raise RunRefused(f"{run_dir} holds no checkpoint to resume, and {', '.join(foreign)}, which no run writes "
-                             "before its first checkpoint: move it away, or choose another --runs-dir")
+            raise RunRefused(
+                f"{run_dir} holds no checkpoint to resume, and {', '.join(foreign)}, which no run writes "
+                "before its first checkpoint: move it away, or choose another --runs-dir"
+            )
         for e in entries:  # stopped before its first checkpoint: nothing to resume, start again
             os.remove(os.path.join(run_dir, e))
         os.rmdir(run_dir)
@@ -331,8 +391,9 @@ def start_run(run: Run, runs_dir: str, env_vars: dict | None = None, new_session
     os.makedirs(os.path.join(runs_dir, "_logs"), exist_ok=True)
     with open(os.path.join(runs_dir, "_logs", f"{run.name}.log"), "a") as log:
         env = dict(os.environ, PYTHONUNBUFFERED="1", **(env_vars or {}))
-        return subprocess.Popen(list(run.command), cwd=workdir, env=env, stdout=log, stderr=subprocess.STDOUT,
-                                start_new_session=new_session)
+        return subprocess.Popen(
+            list(run.command), cwd=workdir, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=new_session
+        )
 
 
 def run_one(run: Run, runs_dir: str, env_vars: dict | None = None) -> int:
@@ -348,8 +409,11 @@ def other_commit_runs(runs: list[Run], runs_dir: str) -> list[str]:
     lines = []
     for run in runs:
         config = os.path.join(runs_dir, run.name, "run_config.json")
-        if (is_finished(run, runs_dir) or not os.path.exists(config)
-                or not glob.glob(os.path.join(runs_dir, run.name, "checkpoint_*.pt"))):
+        if (
+            is_finished(run, runs_dir)
+            or not os.path.exists(config)
+            or not glob.glob(os.path.join(runs_dir, run.name, "checkpoint_*.pt"))
+        ):
             continue
         try:
             with open(config) as f:
@@ -357,7 +421,9 @@ def other_commit_runs(runs: list[Run], runs_dir: str) -> list[str]:
         except (OSError, ValueError, AttributeError):
             started_by = None  # unreadable: an unknown commit
         if started_by != current:
-            lines.append(f"{run.name} was started by commit {started_by or 'unknown'}, this code is {current or 'unknown'}")
+            lines.append(
+                f"{run.name} was started by commit {started_by or 'unknown'}, this code is {current or 'unknown'}"
+            )
     return lines
 
 
@@ -386,8 +452,10 @@ def run_local(runs: list[Run], args: Args) -> list[Run]:
     signal to this command reaches every running run.  Returns the runs that failed or were
     refused; exits with code 3 when a signal stopped the sweep."""
     todo = [r for r in runs if not is_finished(r, args.runs_dir)]
-    print(f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {len(todo)} to run with {args.workers} workers",
-          flush=True)
+    print(
+        f"{len(runs)} runs, {len(runs) - len(todo)} already finished, {len(todo)} to run with {args.workers} workers",
+        flush=True,
+    )
     threads = args.threads_per_run or max(1, (os.cpu_count() or 1) // args.workers)
     gpus = visible_gpus()
     pending = list(enumerate(todo))
@@ -401,13 +469,19 @@ def run_local(runs: list[Run], args: Args) -> list[Run]:
         ended = done + len(failed)
         eta = (time.time() - start) / ended * (len(todo) - ended - len(refused)) if ended else float("nan")
         eta_text = f"{eta / 60:.0f} min" if eta == eta else "?"
-        print(f"[reproduce] done {done} | running {len(running)} | failed {len(failed)} | "
-              f"left {len(pending)} | ETA {eta_text}", flush=True)
+        print(
+            f"[reproduce] done {done} | running {len(running)} | failed {len(failed)} | "
+            f"left {len(pending)} | ETA {eta_text}",
+            flush=True,
+        )
 
     # a signal only records itself; the loop below forwards it.  A signal this command was started
     # with ignored (nohup, a background job) stays ignored, here and in the runs.
-    handled = [s for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP) if signal.getsignal(s) is not signal.SIG_IGN
-               and threading.current_thread() is threading.main_thread()]  # signals reach the main thread only
+    handled = [
+        s
+        for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+        if signal.getsignal(s) is not signal.SIG_IGN and threading.current_thread() is threading.main_thread()
+    ]  # signals reach the main thread only
     previous = {s: signal.signal(s, lambda signum, frame: received.append(signum)) for s in handled}
     try:
         while running or (pending and not received and not stopped_by_run):
@@ -427,7 +501,7 @@ def run_local(runs: list[Run], args: Args) -> list[Run]:
                 else:
                     running[proc] = [run, 0]
             for proc, entry in running.items():  # SIGHUP as SIGTERM: the runs checkpoint on SIGTERM
-                for signum in received[entry[1]:]:
+                for signum in received[entry[1] :]:
                     proc.send_signal(signal.SIGTERM if signum == signal.SIGHUP else signum)
                 entry[1] = len(received)
             for proc in [p for p in running if p.poll() is not None]:
@@ -439,13 +513,18 @@ def run_local(runs: list[Run], args: Args) -> list[Run]:
                     pass  # stopped by this command's signal, whatever its code (it may not have started yet)
                 elif code in INTERRUPTED:
                     stopped_by_run = True
-                    print(f"[reproduce] {run.name} stopped by a signal (exit {code}); it resumes when this command is "
-                          "run again. No new run is started.", flush=True)
+                    print(
+                        f"[reproduce] {run.name} stopped by a signal (exit {code}); it resumes when this command is "
+                        "run again. No new run is started.",
+                        flush=True,
+                    )
                     continue
                 else:
                     failed.append(run)
-                    print(f"[reproduce] FAILED {run.name} (exit {code}); log tail:\n{log_tail(run, args.runs_dir)}",
-                          flush=True)
+                    print(
+                        f"[reproduce] FAILED {run.name} (exit {code}); log tail:\n{log_tail(run, args.runs_dir)}",
+                        flush=True,
+                    )
                 if not received:
                     status()
             time.sleep(0.2)
@@ -455,8 +534,12 @@ def run_local(runs: list[Run], args: Args) -> list[Run]:
     if received or stopped_by_run:
         unfinished = [r for r in todo if not is_finished(r, args.runs_dir)]
         why = f"by {signal.Signals(received[0]).name}" if received else "(a run was stopped by a signal)"
-        print(f"error: interrupted {why}: {len(unfinished)} of {len(todo)} runs did not finish; the same command "
-              "resumes them", file=sys.stderr, flush=True)
+        print(
+            f"error: interrupted {why}: {len(unfinished)} of {len(todo)} runs did not finish; the same command "
+            "resumes them",
+            file=sys.stderr,
+            flush=True,
+        )
         sys.exit(3)
     return failed + refused
 
@@ -503,8 +586,12 @@ def run_slurm(runs: list[Run], args: Args) -> list[Run]:
         try:
             result = job.result()
         except KeyboardInterrupt:
-            print(f"error: interrupted while waiting for array job {jobs[0].job_id.split('_')[0]}; its tasks keep running "
-                  "(scancel stops them), and the same command resumes what did not finish", file=sys.stderr)
+            print(
+                f"error: interrupted while waiting for array job {jobs[0].job_id.split('_')[0]}; "
+                "its tasks keep running "
+                "(scancel stops them), and the same command resumes what did not finish",
+                file=sys.stderr,
+            )
             sys.exit(3)
         except Exception as err:  # noqa: BLE001 -- report and keep going
             print(f"[reproduce] FAILED {run.name}: {err}", flush=True)
@@ -550,8 +637,17 @@ def draw_published(ax, env_id: str, x_max: float) -> None:
         xs = [s + (k - (len(entries) - 1) / 2) * 0.012 * x_max for s in steps]
         lows, highs = (np.array([by_step[s][j] for s in steps]) for j in (0, 1))
         mids = (lows + highs) / 2
-        ax.errorbar(xs, mids, yerr=[mids - lows, highs - mids], fmt=marker, color=str(0.15 + 0.17 * k), ms=4,
-                    capsize=3, lw=1, label=f"published: {method.split(',')[0]} ({sources})")
+        ax.errorbar(
+            xs,
+            mids,
+            yerr=[mids - lows, highs - mids],
+            fmt=marker,
+            color=str(0.15 + 0.17 * k),
+            ms=4,
+            capsize=3,
+            lw=1,
+            label=f"published: {method.split(',')[0]} ({sources})",
+        )
 
 
 def plot(runs: list[Run], args: Args) -> None:
@@ -564,14 +660,20 @@ def plot(runs: list[Run], args: Args) -> None:
     import matplotlib.pyplot as plt
 
     # the auxiliary-ratio figure plots the share of auxiliary attempts, every other one eval success
-    metric, label = (("auxiliary_ratio", "auxiliary attempt ratio") if args.figure == "auxiliary-ratio"
-                     else ("success_rate", "eval success rate"))
+    metric, label = (
+        ("auxiliary_ratio", "auxiliary attempt ratio")
+        if args.figure == "auxiliary-ratio"
+        else ("success_rate", "eval success rate")
+    )
     curves = {r: read_eval_csv(eval_path(r, args)) for r in runs}
     curves = {r: c for r, c in curves.items() if c and metric in c}
     if not curves:
         where = f"{args.from_dir}/<run-name>.csv" if args.from_dir else f"{args.runs_dir}/<run-name>/eval.csv"
-        print(f"error: no evaluations to plot: none of the {len(runs)} runs has {metric} rows in {where}; "
-              "nothing written", file=sys.stderr)
+        print(
+            f"error: no evaluations to plot: none of the {len(runs)} runs has {metric} rows in {where}; "
+            "nothing written",
+            file=sys.stderr,
+        )
         sys.exit(1)
     earl = args.figure == "earl"
     env_ids = list(dict.fromkeys(r.env_id for r in runs))
@@ -579,17 +681,22 @@ def plot(runs: list[Run], args: Args) -> None:
     fig, axes = plt.subplots(1, len(env_ids), figsize=(4.2 * len(env_ids), 3.4), squeeze=False)
     table = [f"# {args.figure} ({args.scale} scale)\n"]
     if earl:
-        table.append(f"{label.capitalize()}, mean over seeds [min–max over seeds] (n = seeds with data at that "
-                     "step); then the deployed-policy success rates published at 1,000,000 steps, means over 5 "
-                     "seeds from the EARL benchmark's released numbers and RISC's released data (a range spans the "
-                     "two sources' means; those baselines used their own network sizes and settings).\n")
+        table.append(
+            f"{label.capitalize()}, mean over seeds [min–max over seeds] (n = seeds with data at that "
+            "step); then the deployed-policy success rates published at 1,000,000 steps, means over 5 "
+            "seeds from the EARL benchmark's released numbers and RISC's released data (a range spans the "
+            "two sources' means; those baselines used their own network sizes and settings).\n"
+        )
     else:
         table.append(f"{label.capitalize()}, mean over seeds [95 % bootstrap CI] (n = seeds with data at that step).\n")
     for ax, env_id in zip(axes[0], env_ids):
         budget = next(r.total_timesteps for r in runs if r.env_id == env_id)
         marks = list(EARL_MARKS) if earl else [int(budget * f) for f in (0.25, 0.5, 1.0)]
-        table += [f"\n## {env_id}\n", "| variant | " + " | ".join(f"{m:,} steps" for m in marks) + " |",
-                  "|---|" + "---|" * len(marks)]
+        table += [
+            f"\n## {env_id}\n",
+            "| variant | " + " | ".join(f"{m:,} steps" for m in marks) + " |",
+            "|---|" + "---|" * len(marks),
+        ]
         x_max = budget
         for variant in variants:
             cs = [c for r, c in curves.items() if r.env_id == env_id and r.variant == variant]
@@ -598,10 +705,11 @@ def plot(runs: list[Run], args: Args) -> None:
             # every step some seed reached; a run cut short contributes up to where it got
             steps = sorted(set.union(*(set(c["step"].tolist()) for c in cs)))
             x_max = max(x_max, steps[-1])
-            stats = [bootstrap_ci(np.array([c[metric][c["step"] == s][0] for c in cs if s in c["step"]]))
-                     for s in steps]
+            stats = [
+                bootstrap_ci(np.array([c[metric][c["step"] == s][0] for c in cs if s in c["step"]])) for s in steps
+            ]
             mean, lo, hi = (np.array(x) for x in zip(*stats))
-            line, = ax.plot(steps, mean, label=f"{VARIANT_LABELS[variant]} (n={len(cs)})")
+            (line,) = ax.plot(steps, mean, label=f"{VARIANT_LABELS[variant]} (n={len(cs)})")
             ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
             cells = []
             for m in marks:
@@ -611,8 +719,8 @@ def plot(runs: list[Run], args: Args) -> None:
                 elif earl:
                     cells.append(f"{np.mean(vals):.2f} [{vals.min():.2f}–{vals.max():.2f}] (n={len(vals)})")
                 else:
-                    mu, l, h = bootstrap_ci(vals)
-                    cells.append(f"{mu:.2f} [{l:.2f}, {h:.2f}] (n={len(vals)})")
+                    mu, low, high = bootstrap_ci(vals)
+                    cells.append(f"{mu:.2f} [{low:.2f}, {high:.2f}] (n={len(vals)})")
             table.append(f"| {VARIANT_LABELS[variant]} | " + " | ".join(cells) + " |")
         if earl:
             draw_published(ax, env_id, x_max)
@@ -625,8 +733,9 @@ def plot(runs: list[Run], args: Args) -> None:
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel(label)
     if earl:  # beside the panels: the published marks sit where the curves end
-        axes[0][-1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5), title=PUBLISHED_SOURCES,
-                           title_fontsize=6)
+        axes[0][-1].legend(
+            fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5), title=PUBLISHED_SOURCES, title_fontsize=6
+        )
     else:
         axes[0][-1].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
@@ -676,24 +785,34 @@ def sweep(args: Args):
         plot(runs, args)
         return runs
     if os.path.basename(os.path.abspath(args.runs_dir)) != "runs":
-        print(f"error: --runs-dir must be a folder named 'runs' (the scripts write there), got {args.runs_dir!r}",
-              file=sys.stderr)
+        print(
+            f"error: --runs-dir must be a folder named 'runs' (the scripts write there), got {args.runs_dir!r}",
+            file=sys.stderr,
+        )
         sys.exit(2)
     other = other_commit_runs(runs, args.runs_dir)
     if other and not args.allow_other_commit:
         for line in other:
             print(f"error: {line}", file=sys.stderr)
-        print("error: run the campaign from a worktree at the commit that started it (git worktree add DIR COMMIT), "
-              "or pass --allow-other-commit", file=sys.stderr)
+        print(
+            "error: run the campaign from a worktree at the commit that started it (git worktree add DIR COMMIT), "
+            "or pass --allow-other-commit",
+            file=sys.stderr,
+        )
         sys.exit(2)
     version = run_bookkeeping.code_version(__file__)
     if version["git_dirty"]:
-        print(f"warning: the code has uncommitted changes (commit {version['git_commit']}): "
-              "the runs cannot be traced to a commit", file=sys.stderr, flush=True)
+        print(
+            f"warning: the code has uncommitted changes (commit {version['git_commit']}): "
+            "the runs cannot be traced to a commit",
+            file=sys.stderr,
+            flush=True,
+        )
     unfinished = (run_local if args.executor == "local" else run_slurm)(runs, args)
     if unfinished:
-        print(f"{len(unfinished)} of {len(runs)} runs did not finish: {', '.join(r.name for r in unfinished)}",
-              flush=True)
+        print(
+            f"{len(unfinished)} of {len(runs)} runs did not finish: {', '.join(r.name for r in unfinished)}", flush=True
+        )
         sys.exit(1)
     return runs
 

@@ -4,10 +4,32 @@ import subprocess
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TINY = ["--critic-hidden-dim", "32", "--actor-hidden-dim", "32", "--batch-size", "32",
-        "--curriculum-pool-size", "20", "--num-curriculum-goals", "5", "--curriculum-update-frequency", "2",
-        "--eval-frequency", "200", "--num-eval-episodes", "2", "--total-timesteps", "600",
-        "--learning-starts", "100", "--random-steps", "50", "--log-frequency", "200"]
+TINY = [
+    "--critic-hidden-dim",
+    "32",
+    "--actor-hidden-dim",
+    "32",
+    "--batch-size",
+    "32",
+    "--curriculum-pool-size",
+    "20",
+    "--num-curriculum-goals",
+    "5",
+    "--curriculum-update-frequency",
+    "2",
+    "--eval-frequency",
+    "200",
+    "--num-eval-episodes",
+    "2",
+    "--total-timesteps",
+    "600",
+    "--learning-starts",
+    "100",
+    "--random-steps",
+    "50",
+    "--log-frequency",
+    "200",
+]
 
 
 CURRICULUM_SIZE_FLAGS = ("--curriculum-pool-size", "--num-curriculum-goals", "--curriculum-update-frequency")
@@ -28,8 +50,14 @@ def without_curriculum_flags(flags):
 
 def run_script(script, args, cwd, timeout=300):
     env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=ROOT)
-    return subprocess.run([sys.executable, os.path.join(ROOT, script)] + args, cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, os.path.join(ROOT, script)] + args,
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def read_events(cwd):

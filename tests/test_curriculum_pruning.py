@@ -12,11 +12,13 @@ import run_bookkeeping
 
 def deterministic_value_fn(task, calls):
     """V(s_0, phi_f(s_t)) without sampling noise, in [-1/(1-gamma), 0]; counts the states valued."""
+
     def value_fn(s0, states, mask):
         i, t = np.nonzero(mask)
         calls.append(len(i))
         g0, g = task.phi_f_of(s0[i]), task.phi_f_of(states[i, t])
         return -np.clip(25.0 * np.linalg.norm(g - g0, axis=1) + 7.0 * np.sin(g[:, 0] * 3.0 + i), 0.0, 100.0)
+
     return value_fn
 
 
@@ -28,8 +30,21 @@ def pruned_and_full(module, task, args, obs, targets, max_distance, trajectories
     states, mask = pool.padded()
     target_inits = task.noisy_initial_states(obs, np.random.default_rng(0))
     scale = module.value_bias_scale(args.value_scaling, args.gamma, args.lipschitz_l, max_distance)
-    return [module.match_curriculum(task, states, mask, value_fn, target_inits, targets, args.curriculum_c, scale,
-                                    -1.0 / (1.0 - args.gamma), exhaustive=exhaustive) for exhaustive in (False, True)]
+    return [
+        module.match_curriculum(
+            task,
+            states,
+            mask,
+            value_fn,
+            target_inits,
+            targets,
+            args.curriculum_c,
+            scale,
+            -1.0 / (1.0 - args.gamma),
+            exhaustive=exhaustive,
+        )
+        for exhaustive in (False, True)
+    ]
 
 
 def pool_with_repeats(task, rng, n=60, length=30):
@@ -54,7 +69,8 @@ def test_pruned_value_pass_gives_the_same_matching(module, scaling):
     trajectories = pool_with_repeats(task, np.random.default_rng(5))
     calls = []
     (chosen_p, t_p, cost_p, fraction_p), (chosen_f, t_f, cost_f, _) = pruned_and_full(
-        module, task, args, obs, targets, 11.3, trajectories, deterministic_value_fn(task, calls))
+        module, task, args, obs, targets, 11.3, trajectories, deterministic_value_fn(task, calls)
+    )
     n_p, n_f = sum(calls[:-1]), calls[-1]  # the full pass is the last call; the pruned pass made the others
     np.testing.assert_array_equal(chosen_p, chosen_f)
     np.testing.assert_array_equal(t_p, t_f)
@@ -76,7 +92,8 @@ def test_ties_and_clipped_values_keep_the_full_pass_argmin():
     trajs = [base + [i * 0.5, 0, 0, 0, 0, 0] for i in range(6)]
     zero = lambda s0, states, m: np.zeros(m.sum())  # noqa: E731 -- every value clipped at 0
     (chosen_p, t_p, cost_p, _), (chosen_f, t_f, cost_f, _) = pruned_and_full(
-        ibc_sac_continuous, task, args, obs, targets, 11.3, trajs, zero)
+        ibc_sac_continuous, task, args, obs, targets, 11.3, trajs, zero
+    )
     np.testing.assert_array_equal(chosen_p, chosen_f)
     np.testing.assert_array_equal(t_p, t_f)
     assert cost_p == cost_f
@@ -102,7 +119,9 @@ def test_a_value_function_that_reads_the_whole_state_is_grouped_on_it():
         return -np.clip(300.0 * np.linalg.norm(states[i, t, 0:3] - s0[i, 0:3], axis=1), 0, 100)
 
     value_fn.goal_of = lambda states: states
-    (_, t_p, cost_p, _), (_, t_f, cost_f, _) = pruned_and_full(ibc_c_learning, task, args, obs, goals, 0.3, trajs, value_fn)
+    (_, t_p, cost_p, _), (_, t_f, cost_f, _) = pruned_and_full(
+        ibc_c_learning, task, args, obs, goals, 0.3, trajs, value_fn
+    )
     np.testing.assert_array_equal(t_p, t_f)
     assert cost_p == cost_f
 
@@ -114,8 +133,9 @@ def test_a_non_finite_value_is_never_hidden():
     mask = np.ones((2, 3), dtype=bool)
     dist = np.ones((2, 3, 1))
     with pytest.raises(run_bookkeeping.Diverged):
-        ibc_sac_continuous.pool_values(task, states, mask, lambda s0, st, m: np.full(m.sum(), np.nan), dist,
-                                       np.zeros((2, 1)), 0.1, -100.0)
+        ibc_sac_continuous.pool_values(
+            task, states, mask, lambda s0, st, m: np.full(m.sum(), np.nan), dist, np.zeros((2, 1)), 0.1, -100.0
+        )
 
 
 def test_a_trajectory_no_target_can_use_is_never_valued():
@@ -130,7 +150,9 @@ def test_a_trajectory_no_target_can_use_is_never_valued():
     trajs = []
     for i in range(80):
         s = np.zeros((15, task.observation_dim))
-        s[:, :2] = rng.uniform(-2, 10, 2) + np.cumsum(rng.normal(scale=0.3, size=(15, 2)), axis=0) + (40.0 if i % 2 else 0.0)
+        s[:, :2] = (
+            rng.uniform(-2, 10, 2) + np.cumsum(rng.normal(scale=0.3, size=(15, 2)), axis=0) + (40.0 if i % 2 else 0.0)
+        )
         trajs.append(s)
     valued_rows = []
     inner = deterministic_value_fn(task, [])
@@ -140,7 +162,8 @@ def test_a_trajectory_no_target_can_use_is_never_valued():
         return inner(s0, states, mask)
 
     (chosen_p, t_p, cost_p, _), (chosen_f, t_f, cost_f, _) = pruned_and_full(
-        ibc_sac_continuous, task, args, obs, targets, 11.3, trajs, value_fn)
+        ibc_sac_continuous, task, args, obs, targets, 11.3, trajs, value_fn
+    )
     n_pruned_pass = len(valued_rows) - 80 * 15  # the full pass came last and valued every state
     assert not any(row % 2 for row in valued_rows[:n_pruned_pass]), "a far-away trajectory was valued"
     np.testing.assert_array_equal(chosen_p, chosen_f)
@@ -154,13 +177,15 @@ def test_pruned_matching_equals_the_full_one_on_random_pools(seed):
     rng = np.random.default_rng(100 + seed)
     task = envs_reset_free.TASKS["PointUMaze"]
     k = int(rng.integers(2, 12))
-    args = ibc_sac_continuous.Args(env_id="PointUMaze", num_curriculum_goals=k,
-                                   value_scaling=["normalized", "raw"][seed % 2])
+    args = ibc_sac_continuous.Args(
+        env_id="PointUMaze", num_curriculum_goals=k, value_scaling=["normalized", "raw"][seed % 2]
+    )
     obs, _ = envs_reset_free.sample_initial_observations("PointUMaze", k, seed=seed)
     targets = task.target_goal_set(seed)[rng.integers(0, 30, k)]
     trajs = pool_with_repeats(task, rng, n=int(rng.integers(1, 50)), length=int(rng.integers(2, 40)))
     (chosen_p, t_p, cost_p, _), (chosen_f, t_f, cost_f, _) = pruned_and_full(
-        ibc_sac_continuous, task, args, obs, targets, 11.3, trajs, deterministic_value_fn(task, []))
+        ibc_sac_continuous, task, args, obs, targets, 11.3, trajs, deterministic_value_fn(task, [])
+    )
     np.testing.assert_array_equal(chosen_p, chosen_f)
     np.testing.assert_array_equal(t_p, t_f)
     assert cost_p == cost_f

@@ -8,8 +8,15 @@ import subprocess
 from helpers import ROOT
 
 # files of other projects that the text names on purpose (the CleanRL model, package assets)
-EXTERNAL = {"sac_continuous_action.py", "push.xml", "pick_and_place.xml", "MUJOCO_LOG.TXT", "conftest.py",
-            "ablation.md", "auxiliary-ratio.md"}  # the last one is written by benchmarks/reproduce.py --plot
+EXTERNAL = {
+    "sac_continuous_action.py",
+    "push.xml",
+    "pick_and_place.xml",
+    "MUJOCO_LOG.TXT",
+    "conftest.py",
+    "ablation.md",
+    "auxiliary-ratio.md",
+}  # the last one is written by benchmarks/reproduce.py --plot
 
 
 def tracked_files():

@@ -60,7 +60,7 @@ def test_set_goal_leaves_physics_bit_identical(env_id):
         obs_before = env.core.observation().copy()
         g = task.phi(obs_before, mode) + (0.3 if mode == "forward" else 0.0)
         if mode == "auxiliary" and len(task.phi_a) < task.goal_dim:
-            g[len(task.phi_a):] = 0.0
+            g[len(task.phi_a) :] = 0.0
         obs = env.set_goal(g, mode)
         after = env.physics_state()
         assert len(before) == len(after)
@@ -322,7 +322,9 @@ def test_tabletop_scripted_grasp_move_place():
     env = envs_reset_free.make_eval_env("TabletopManipulation", seed=0)
     obs, _ = env.reset()
     goal = obs["desired_goal"]
-    assert goal[:2].tolist() == [0.0, 0.0] and any(np.allclose(goal[2:], g) for g in envs_reset_free._TABLETOP_MUG_GOALS)
+    assert goal[:2].tolist() == [0.0, 0.0] and any(
+        np.allclose(goal[2:], g) for g in envs_reset_free._TABLETOP_MUG_GOALS
+    )
 
     def go(target, grip):
         nonlocal obs
@@ -403,8 +405,12 @@ def test_sawyer_door_vel_observation_is_handle_velocity():
     o, *_ = env.step(np.array([1.0, 1.0, -1.0, -1.0]))
     o = o["observation"]
     assert o.shape == (10,)
-    np.testing.assert_allclose(o[:7], envs_reset_free.SawyerDoorCore.observation(
-        type("C", (), {"env": env.core.env, "velocity": False, "_gripper_opening": env.core._gripper_opening})()))
+    np.testing.assert_allclose(
+        o[:7],
+        envs_reset_free.SawyerDoorCore.observation(
+            type("C", (), {"env": env.core.env, "velocity": False, "_gripper_opening": env.core._gripper_opening})()
+        ),
+    )
     dt = env.core.env.dt
     # finite difference of the handle position approximates the reported velocity
     np.testing.assert_allclose(o[7:10], (o[4:7] - prev[4:7]) / dt, atol=0.05)
@@ -547,8 +553,11 @@ def test_training_goals_are_the_target_list_like_the_original(env_id):
 def test_every_clip_in_the_table_has_one_format(env_id):
     """(low, high), one bound per dim of what is clipped, low <= high."""
     task = envs_reset_free.TASKS[env_id]
-    for clip, n in ((task.init_target_clip, task.observation_dim), (task.goal_clip_f, task.goal_dim),
-                    (task.goal_clip_a, task.goal_dim)):
+    for clip, n in (
+        (task.init_target_clip, task.observation_dim),
+        (task.goal_clip_f, task.goal_dim),
+        (task.goal_clip_a, task.goal_dim),
+    ):
         low, high = np.asarray(clip[0], dtype=float), np.asarray(clip[1], dtype=float)
         assert low.shape == high.shape == (n,)
         assert (low <= high).all()
@@ -559,8 +568,12 @@ def test_every_clip_in_the_table_has_one_format(env_id):
 # ---------------------------------------------------------------------------------------------
 def _states_equal(a, b) -> bool:
     if isinstance(a, dict) or isinstance(b, dict):
-        return isinstance(a, dict) and isinstance(b, dict) and a.keys() == b.keys() and all(
-            _states_equal(a[k], b[k]) for k in a)
+        return (
+            isinstance(a, dict)
+            and isinstance(b, dict)
+            and a.keys() == b.keys()
+            and all(_states_equal(a[k], b[k]) for k in a)
+        )
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         return np.shape(a) == np.shape(b) and np.array_equal(a, b)
     return type(a) is type(b) and a == b
@@ -593,7 +606,11 @@ def _bad_state_cases(task, state):
         (("mode",), lambda _: "backward", key(("mode",)) + " must be one of"),
         (("steps_since_reset",), lambda _: -1, key(("steps_since_reset",)) + " must be a non-negative integer"),
         (("has_reset",), lambda _: "yes", key(("has_reset",)) + " must be a bool"),
-        (("np_random",), lambda _: {"bit_generator": "PCG64", "state": "garbage"}, key(("np_random",)) + " is not a PCG64"),
+        (
+            ("np_random",),
+            lambda _: {"bit_generator": "PCG64", "state": "garbage"},
+            key(("np_random",)) + " is not a PCG64",
+        ),
         (("action_space_random",), lambda _: None, key(("action_space_random",)) + " is not a PCG64"),
     ]
     if task.train_on_target_goals:
@@ -610,16 +627,21 @@ def _bad_state_cases(task, state):
         cases += [
             # integration vector = (time, qpos, qvel, ...): a NaN position
             (mj + ("integration",), lambda a: _with_nan(a, 1), key(mj + ("integration",)) + " holds non-finite"),
-            (mj + ("integration",), lambda a: a[:-2],
-             key(mj + ("integration",)) + " " + shape((n_int,), (n_int - 2,))),
+            (mj + ("integration",), lambda a: a[:-2], key(mj + ("integration",)) + " " + shape((n_int,), (n_int - 2,))),
             (arr + ("qpos",), lambda a: _with_nan(a, nq - 1), key(arr + ("qpos",)) + " holds non-finite"),
             (arr + ("qvel",), lambda a: a[:-1], key(arr + ("qvel",)) + " " + shape((nv,), (nv - 1,))),
             (arr + ("xpos",), lambda a: a.reshape(-1), key(arr + ("xpos",)) + " must have shape"),
             (arr + ("qacc",), lambda a: np.full(a.shape, "x"), key(arr + ("qacc",)) + " must hold numbers"),
-            (arr, lambda a: {**a, "no_such_array": np.zeros(3)},
-             key(arr) + r" must have the keys.*unknown \['no_such_array'\]"),
-            (arr, lambda a: {k: v for k, v in a.items() if k != "qvel"},
-             key(arr) + r" must have the keys.*missing \['qvel'\]"),
+            (
+                arr,
+                lambda a: {**a, "no_such_array": np.zeros(3)},
+                key(arr) + r" must have the keys.*unknown \['no_such_array'\]",
+            ),
+            (
+                arr,
+                lambda a: {k: v for k, v in a.items() if k != "qvel"},
+                key(arr) + r" must have the keys.*missing \['qvel'\]",
+            ),
         ]
     else:  # tabletop
         cases += [
@@ -628,11 +650,21 @@ def _bad_state_cases(task, state):
             (("core", "attached"), lambda _: 0.5, key(("core", "attached")) + " must be a bool"),
         ]
     if "path_length" in core:  # the door
-        cases.append((("core", "path_length"), lambda _: float("nan"),
-                      key(("core", "path_length")) + " must be a non-negative integer"))
+        cases.append(
+            (
+                ("core", "path_length"),
+                lambda _: float("nan"),
+                key(("core", "path_length")) + " must be a non-negative integer",
+            )
+        )
     first = next(iter(core))
-    cases.append((("core",), lambda a: {k: v for k, v in a.items() if k != first},
-                  key(("core",)) + rf" must have the keys.*missing \['{first}'\]"))
+    cases.append(
+        (
+            ("core",),
+            lambda a: {k: v for k, v in a.items() if k != first},
+            key(("core",)) + rf" must have the keys.*missing \['{first}'\]",
+        )
+    )
     return cases
 
 
@@ -717,11 +749,14 @@ def test_compute_reward_refuses_goals_of_another_dimension(env_id):
     rng = np.random.default_rng(0)
     achieved = rng.normal(scale=task.threshold_f, size=(3, 4, g))
     for mode in envs_reset_free.MODES:
-        expected = np.array([[0.0 if np.linalg.norm(a) <= task.threshold(mode) else -1.0 for a in row] for row in achieved])
+        expected = np.array(
+            [[0.0 if np.linalg.norm(a) <= task.threshold(mode) else -1.0 for a in row] for row in achieved]
+        )
         np.testing.assert_array_equal(env.compute_reward(achieved, ok, {"mode": mode}), expected)
         np.testing.assert_array_equal(env.compute_reward(achieved, np.zeros((3, 4, g)), {"mode": mode}), expected)
-        np.testing.assert_array_equal(task.compute_reward(achieved.reshape(12, g), np.zeros((12, g)), mode),
-                                      expected.reshape(12))
+        np.testing.assert_array_equal(
+            task.compute_reward(achieved.reshape(12, g), np.zeros((12, g)), mode), expected.reshape(12)
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -771,7 +806,9 @@ def test_gymnasium_make_keeps_the_reset_free_semantics():
     env.set_state(twin.get_state())
     task = envs_reset_free.TASKS["PointUMaze"]
     n = 2 * max(task.attempt_length, task.eval_horizon) + 5
-    for (oa, ra, ta, tra, _), (ob, rb, tb, trb, _) in zip(random_rollout(env, n, seed=1), random_rollout(twin, n, seed=1)):
+    for (oa, ra, ta, tra, _), (ob, rb, tb, trb, _) in zip(
+        random_rollout(env, n, seed=1), random_rollout(twin, n, seed=1)
+    ):
         np.testing.assert_array_equal(oa["observation"], ob["observation"])
         assert (ra, ta, tra) == (rb, tb, trb) and not ta and not tra
     env = gym.make("ibc/PointUMaze-v0", hard_reset_horizon=7)
@@ -791,12 +828,14 @@ def test_gymnasium_registration_is_idempotent():
         envs_reset_free.register_gymnasium_envs()
     assert all(gym.registry[gym_id] is spec for gym_id, spec in specs.items())
     # a second import of the module (a reload) registers nothing again either
-    code = ("import importlib, warnings, envs_reset_free, gymnasium as gym\n"
-            "spec = gym.registry['ibc/FetchPush-v0']\n"
-            "with warnings.catch_warnings(record=True) as w:\n"
-            "    warnings.simplefilter('always')\n"
-            "    importlib.reload(envs_reset_free)\n"
-            "assert not [x for x in w if 'ibc/' in str(x.message)], [str(x.message) for x in w]\n"
-            "assert gym.registry['ibc/FetchPush-v0'] is spec\n")
+    code = (
+        "import importlib, warnings, envs_reset_free, gymnasium as gym\n"
+        "spec = gym.registry['ibc/FetchPush-v0']\n"
+        "with warnings.catch_warnings(record=True) as w:\n"
+        "    warnings.simplefilter('always')\n"
+        "    importlib.reload(envs_reset_free)\n"
+        "assert not [x for x in w if 'ibc/' in str(x.message)], [str(x.message) for x in w]\n"
+        "assert gym.registry['ibc/FetchPush-v0'] is spec\n"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
     assert out.returncode == 0, out.stderr[-2000:]

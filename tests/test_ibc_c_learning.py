@@ -5,19 +5,31 @@ import math
 import numpy as np
 import pytest
 import torch
+from helpers import TINY, read_events, read_scalars, run_script
 
 import envs_reset_free
 import ibc_c_learning
 import ibc_sac_continuous
-from helpers import TINY, read_events, read_scalars, run_script
 
 SCRIPT = "ibc_c_learning.py"
 SHORT = TINY + ["--total-timesteps", "400"]  # later flags win
-TAGS = {"eval/success_rate", "eval/normalized_distance", "eval/return", "eval/deployed_policy_metric",
-        "charts/SPS", "charts/auxiliary_episode_ratio", "charts/forward_attempt_success",
-        "losses/forward_critic_loss", "losses/forward_actor_loss"}
-CURRICULUM_TAGS = {"curriculum/cost", "curriculum/forward_distance", "curriculum/auxiliary_distance",
-                   "curriculum/update_seconds"}
+TAGS = {
+    "eval/success_rate",
+    "eval/normalized_distance",
+    "eval/return",
+    "eval/deployed_policy_metric",
+    "charts/SPS",
+    "charts/auxiliary_episode_ratio",
+    "charts/forward_attempt_success",
+    "losses/forward_critic_loss",
+    "losses/forward_actor_loss",
+}
+CURRICULUM_TAGS = {
+    "curriculum/cost",
+    "curriculum/forward_distance",
+    "curriculum/auxiliary_distance",
+    "curriculum/update_seconds",
+}
 
 
 @pytest.mark.slow
@@ -111,9 +123,20 @@ class CorruptRewardEnv(envs_reset_free.ResetFreeGoalEnv):
 
 
 def final_losses(module, env, tmp_path, **kw):
-    args = module.Args(env_id="PointUMaze", total_timesteps=260, eval_frequency=10**6, num_eval_episodes=1,
-                       critic_hidden_dim=16, actor_hidden_dim=16, batch_size=16, learning_starts=60,
-                       random_steps=30, log_frequency=260, seed=3, **kw)
+    args = module.Args(
+        env_id="PointUMaze",
+        total_timesteps=260,
+        eval_frequency=10**6,
+        num_eval_episodes=1,
+        critic_hidden_dim=16,
+        actor_hidden_dim=16,
+        batch_size=16,
+        learning_starts=60,
+        random_steps=30,
+        log_frequency=260,
+        seed=3,
+        **kw,
+    )
     torch.manual_seed(0)
     run_dir = module.train(args, env=env, eval_env=envs_reset_free.make_eval_env("PointUMaze"))["run_dir"]
     return {tag: values[-1][1] for tag, values in read_scalars(run_dir).items() if tag.startswith("losses/")}
@@ -122,7 +145,9 @@ def final_losses(module, env, tmp_path, **kw):
 @pytest.mark.parametrize("goal_space", ["state", "task"])
 def test_learner_never_reads_the_reward(tmp_path, monkeypatch, goal_space):
     monkeypatch.chdir(tmp_path)
-    clean = final_losses(ibc_c_learning, envs_reset_free.make_env("PointUMaze", seed=0), tmp_path, goal_space=goal_space)
+    clean = final_losses(
+        ibc_c_learning, envs_reset_free.make_env("PointUMaze", seed=0), tmp_path, goal_space=goal_space
+    )
     corrupt = final_losses(ibc_c_learning, CorruptRewardEnv(), tmp_path, goal_space=goal_space)
     assert "losses/forward_critic_loss" in clean and clean == corrupt
     # control: the SAC learner does read rewards, and the same corruption changes its losses
@@ -158,7 +183,9 @@ def test_normalized_distance_on_a_scripted_episode():
 def test_value_proxy_range_and_monotonicity():
     task = envs_reset_free.TASKS["FetchReach"]
     args = ibc_c_learning.Args(critic_hidden_dim=16, actor_hidden_dim=16)
-    agent = ibc_c_learning.CLearningAgent(task.observation_dim + task.goal_dim, task.action_dim, args, torch.device("cpu"))
+    agent = ibc_c_learning.CLearningAgent(
+        task.observation_dim + task.goal_dim, task.action_dim, args, torch.device("cpu")
+    )
     fn = ibc_c_learning.make_value_fn(agent, task, num_samples=4, gamma=0.99, goal_of=task.phi_f_of)
     states = np.random.default_rng(0).normal(size=(10, 5, task.observation_dim))
     v = fn(states[:, 0], states, np.ones((10, 5), bool))
@@ -175,7 +202,9 @@ def test_value_proxy_range_and_monotonicity():
 def test_classifier_many_actions_matches_per_action_calls():
     clf = ibc_c_learning.Classifier(7, 3, 16, 2)
     x, acts = torch.randn(5, 7), torch.rand(4, 5, 3) * 2 - 1
-    torch.testing.assert_close(ibc_c_learning.logits_for_many_actions(clf, x, acts), torch.stack([clf(x, acts[m]) for m in range(4)], 1))
+    torch.testing.assert_close(
+        ibc_c_learning.logits_for_many_actions(clf, x, acts), torch.stack([clf(x, acts[m]) for m in range(4)], 1)
+    )
 
 
 @pytest.mark.slow
@@ -194,8 +223,9 @@ def test_state_goal_space_lifts_goals_to_the_evaluation_goal_states():
     obs, _ = env.reset()
     view = ibc_c_learning.goal_space_view(door, "state", obs["observation"])
     seen = view(obs, "forward")
-    np.testing.assert_allclose(seen["desired_goal"], [0.29072163, 0.74286009, 0.10003595, 1.0,
-                                                      0.29072163, 0.74286009, 0.10003595])
+    np.testing.assert_allclose(
+        seen["desired_goal"], [0.29072163, 0.74286009, 0.10003595, 1.0, 0.29072163, 0.74286009, 0.10003595]
+    )
     np.testing.assert_array_equal(seen["achieved_goal"], obs["observation"])
     table = envs_reset_free.TASKS["TabletopManipulation"]
     g = np.array([0.0, 0.0, -2.5, 1.0])
@@ -204,7 +234,9 @@ def test_state_goal_space_lifts_goals_to_the_evaluation_goal_states():
     for env_id, task in envs_reset_free.TASKS.items():
         ref = envs_reset_free.sample_initial_observations(env_id, 1, seed=0)[0][0]
         for mode in envs_reset_free.MODES:
-            goal = task.phi(ref, mode) + 0.01 * (np.arange(task.goal_dim) < len(task.phi_f if mode == "forward" else task.phi_a))
+            goal = task.phi(ref, mode) + 0.01 * (
+                np.arange(task.goal_dim) < len(task.phi_f if mode == "forward" else task.phi_a)
+            )
             lifted = task.goal_state(goal, mode, ref)
             assert lifted.shape == (task.observation_dim,)
             np.testing.assert_allclose(task.phi(lifted, mode), goal, err_msg=f"{env_id} {mode}")

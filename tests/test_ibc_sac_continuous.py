@@ -7,17 +7,29 @@ import os
 import numpy as np
 import pytest
 import torch
+from helpers import TINY, read_attempts, read_events, read_scalars, run_script, without_curriculum_flags
 
 import envs_reset_free
 import ibc_sac_continuous
-from helpers import TINY, read_attempts, read_events, read_scalars, run_script, without_curriculum_flags
 
 SCRIPT = "ibc_sac_continuous.py"
-BASE_TAGS = {"eval/success_rate", "eval/return", "eval/deployed_policy_metric", "charts/SPS",
-             "charts/auxiliary_episode_ratio", "charts/forward_attempt_success",
-             "losses/forward_qf_loss", "losses/forward_actor_loss", "losses/forward_alpha"}
-CURRICULUM_TAGS = {"curriculum/cost", "curriculum/forward_distance", "curriculum/auxiliary_distance",
-                   "curriculum/update_seconds"}
+BASE_TAGS = {
+    "eval/success_rate",
+    "eval/return",
+    "eval/deployed_policy_metric",
+    "charts/SPS",
+    "charts/auxiliary_episode_ratio",
+    "charts/forward_attempt_success",
+    "losses/forward_qf_loss",
+    "losses/forward_actor_loss",
+    "losses/forward_alpha",
+}
+CURRICULUM_TAGS = {
+    "curriculum/cost",
+    "curriculum/forward_distance",
+    "curriculum/auxiliary_distance",
+    "curriculum/update_seconds",
+}
 
 
 def check_run(tmp_path, extra, curriculum=True, auxiliary=True):
@@ -51,7 +63,11 @@ def check_run(tmp_path, extra, curriculum=True, auxiliary=True):
 def test_smoke_every_env(tmp_path, env_id):
     # an auxiliary buffer fills only once its first attempt ends: with 200-step door attempts
     # the auxiliary agent of a 600-step run never gets to update
-    check_run(tmp_path, ["--env-id", env_id], auxiliary=True if envs_reset_free.TASKS[env_id].attempt_length > 100 else "updated")
+    check_run(
+        tmp_path,
+        ["--env-id", env_id],
+        auxiliary=True if envs_reset_free.TASKS[env_id].attempt_length > 100 else "updated",
+    )
 
 
 @pytest.mark.parametrize(
@@ -67,8 +83,12 @@ def test_smoke_every_env(tmp_path, env_id):
 @pytest.mark.slow
 def test_smoke_variants(tmp_path, extra, curriculum, auxiliary):
     # the oracle is episodic: it never updates the curriculum
-    check_run(tmp_path, ["--env-id", "TabletopManipulation"] + extra,
-              curriculum=curriculum and "--oracle" not in extra, auxiliary=auxiliary)
+    check_run(
+        tmp_path,
+        ["--env-id", "TabletopManipulation"] + extra,
+        curriculum=curriculum and "--oracle" not in extra,
+        auxiliary=auxiliary,
+    )
 
 
 @pytest.mark.slow
@@ -80,8 +100,16 @@ def test_always_auxiliary_alternates(tmp_path):
 
 @pytest.mark.slow
 def test_capture_video_and_save_model(tmp_path):
-    flags = TINY + ["--env-id", "PointUMaze", "--capture-video", "--save-model",
-                    "--total-timesteps", "300", "--eval-frequency", "300"]  # later flags win
+    flags = TINY + [
+        "--env-id",
+        "PointUMaze",
+        "--capture-video",
+        "--save-model",
+        "--total-timesteps",
+        "300",
+        "--eval-frequency",
+        "300",
+    ]  # later flags win
     res = run_script(SCRIPT, flags, cwd=tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
     videos = glob.glob(str(tmp_path / "videos" / "*" / "*.mp4"))
@@ -117,8 +145,17 @@ def test_bad_flags_exit_2_with_a_clear_line(tmp_path, extra, message):
 def test_help_documents_every_flag(tmp_path):
     res = run_script(SCRIPT, ["--help"], cwd=tmp_path, timeout=60)
     assert res.returncode == 0
-    for flag in ["--critic-hidden-dim", "--curriculum-c", "--lipschitz-l", "--no-curriculum", "--no-auxiliary",
-                 "--always-auxiliary", "--oracle", "--curriculum-value-samples", "--bf16"]:
+    for flag in [
+        "--critic-hidden-dim",
+        "--curriculum-c",
+        "--lipschitz-l",
+        "--no-curriculum",
+        "--no-auxiliary",
+        "--always-auxiliary",
+        "--oracle",
+        "--curriculum-value-samples",
+        "--bf16",
+    ]:
         assert flag in res.stdout
     assert res.stdout.count("(default") > 30 or res.stdout.count("default:") > 30
 
@@ -130,8 +167,15 @@ def marked_buffer(env, mode, attempts=((0, 7), (1, 3), (2, 11)), capacity=1000):
     """A buffer whose next achieved goals encode (attempt, t) so relabels can be traced."""
     task = env.task
     rng = np.random.default_rng(0)
-    buf = ibc_sac_continuous.HERReplayBuffer(capacity, task.observation_dim, task.goal_dim, task.action_dim,
-                            lambda ag, g: env.compute_reward(ag, g, {"mode": mode}), 4, rng)
+    buf = ibc_sac_continuous.HERReplayBuffer(
+        capacity,
+        task.observation_dim,
+        task.goal_dim,
+        task.action_dim,
+        lambda ag, g: env.compute_reward(ag, g, {"mode": mode}),
+        4,
+        rng,
+    )
     for a, n in attempts:
         next_ag = np.zeros((n, task.goal_dim))
         next_ag[:, 0] = a
@@ -147,7 +191,7 @@ def marked_buffer(env, mode, attempts=((0, 7), (1, 3), (2, 11)), capacity=1000):
 def split_batch(batch, task):
     """A batch as the agent reads it: (observation, next achieved goal, goal) of each row."""
     o, g = task.observation_dim, task.goal_dim
-    return batch["x"][:, :o], batch["x_next"][:, o:o + g], batch["x"][:, o + g:]
+    return batch["x"][:, :o], batch["x_next"][:, o : o + g], batch["x"][:, o + g :]
 
 
 @pytest.mark.parametrize("mode", envs_reset_free.MODES)
@@ -213,10 +257,22 @@ class ScriptedEnv(envs_reset_free.ResetFreeGoalEnv):
 
 
 def scripted_run(successes, steps, **flags):
-    args = ibc_sac_continuous.Args(env_id="PointUMaze", total_timesteps=steps, eval_frequency=10**6, num_eval_episodes=1,
-                  critic_hidden_dim=16, actor_hidden_dim=16, batch_size=16, curriculum_pool_size=20,
-                  num_curriculum_goals=5, curriculum_update_frequency=2, learning_starts=50, random_steps=20,
-                  log_frequency=10**6, **flags)
+    args = ibc_sac_continuous.Args(
+        env_id="PointUMaze",
+        total_timesteps=steps,
+        eval_frequency=10**6,
+        num_eval_episodes=1,
+        critic_hidden_dim=16,
+        actor_hidden_dim=16,
+        batch_size=16,
+        curriculum_pool_size=20,
+        num_curriculum_goals=5,
+        curriculum_update_frequency=2,
+        learning_starts=50,
+        random_steps=20,
+        log_frequency=10**6,
+        **flags,
+    )
     env = ScriptedEnv(successes)
     run_dir = ibc_sac_continuous.train(args, env=env, eval_env=envs_reset_free.make_eval_env("PointUMaze"))["run_dir"]
     return [(m, s) for m, s, _ in read_attempts(run_dir)], run_dir
@@ -226,8 +282,15 @@ def test_switching_rule_against_a_scripted_env(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     # attempt numbers: 1 F success, 2 F success, 3 F fail, 4 A fail, 5 F fail, 6 A success, 7 F success
     attempts, run_dir = scripted_run({1, 2, 6, 7}, 3 + 3 + 100 + 100 + 100 + 3 + 3)
-    assert attempts == [("forward", True), ("forward", True), ("forward", False), ("auxiliary", False),
-                        ("forward", False), ("auxiliary", True), ("forward", True)]
+    assert attempts == [
+        ("forward", True),
+        ("forward", True),
+        ("forward", False),
+        ("auxiliary", False),
+        ("forward", False),
+        ("auxiliary", True),
+        ("forward", True),
+    ]
     assert len(read_scalars(run_dir)["curriculum/update_seconds"]) == 2  # after forward attempts 2 and 4
 
 
@@ -292,8 +355,17 @@ def random_pool(task, n, rng, length=6):
 def match(task, cur, pool, value_fn):
     """The matching the curriculum's update runs, called directly: (chosen trajectories, t*)."""
     states, mask = pool.padded()
-    chosen, t_star, _, _ = ibc_sac_continuous.match_curriculum(task, states, mask, value_fn, cur.target_inits, cur.target_goals,
-                                              cur.args.curriculum_c, cur.value_scale, -1.0 / (1.0 - cur.args.gamma))
+    chosen, t_star, _, _ = ibc_sac_continuous.match_curriculum(
+        task,
+        states,
+        mask,
+        value_fn,
+        cur.target_inits,
+        cur.target_goals,
+        cur.args.curriculum_c,
+        cur.value_scale,
+        -1.0 / (1.0 - cur.args.gamma),
+    )
     return chosen, t_star
 
 
@@ -328,7 +400,9 @@ def test_small_pool_is_repeated_only_as_needed():
 def test_value_fn_is_one_batched_pass_and_clipped():
     task = envs_reset_free.TASKS["FetchReach"]
     args = ibc_sac_continuous.Args(critic_hidden_dim=16, actor_hidden_dim=16)
-    agent = ibc_sac_continuous.SACAgent(task.observation_dim + 2 * task.goal_dim, task.action_dim, args, torch.device("cpu"))
+    agent = ibc_sac_continuous.SACAgent(
+        task.observation_dim + 2 * task.goal_dim, task.action_dim, args, torch.device("cpu")
+    )
     calls = []
     orig = agent.actor.forward
     agent.actor.forward = lambda x: (calls.append(x.shape[0]), orig(x))[1]
@@ -345,8 +419,12 @@ def test_sac_update_changes_parameters_and_follows_the_temperature_rule():
     args = ibc_sac_continuous.Args(critic_hidden_dim=16, actor_hidden_dim=16, init_temperature=0.5, temperature_lr=1e-2)
     agent = ibc_sac_continuous.SACAgent(8, 2, args, torch.device("cpu"))
     rng = np.random.default_rng(0)
-    batch = {"x": rng.normal(size=(32, 8)).astype(np.float32), "action": rng.uniform(-1, 1, (32, 2)).astype(np.float32),
-             "reward": -np.ones(32, np.float32), "x_next": rng.normal(size=(32, 8)).astype(np.float32)}
+    batch = {
+        "x": rng.normal(size=(32, 8)).astype(np.float32),
+        "action": rng.uniform(-1, 1, (32, 2)).astype(np.float32),
+        "reward": -np.ones(32, np.float32),
+        "x_next": rng.normal(size=(32, 8)).astype(np.float32),
+    }
     before = [p.clone() for p in agent.critic.parameters()]
     target_before = [p.clone() for p in agent.critic_target.parameters()]
     losses = agent.update(batch, global_step=1)  # odd step: actor forced on the first call only
@@ -380,4 +458,7 @@ def test_fused_critic_matches_two_separate_heads():
 def test_critic_many_actions_matches_per_action_calls():
     critic = ibc_sac_continuous.Critic(6, 2, 8, 16, 3)
     x, acts = torch.randn(5, 6), torch.rand(4, 5, 2) * 2 - 1
-    torch.testing.assert_close(ibc_sac_continuous.q_values_for_many_actions(critic, x, acts), torch.stack([critic(x, acts[m]) for m in range(4)], 1))
+    torch.testing.assert_close(
+        ibc_sac_continuous.q_values_for_many_actions(critic, x, acts),
+        torch.stack([critic(x, acts[m]) for m in range(4)], 1),
+    )

@@ -10,12 +10,12 @@ import time
 
 import numpy as np
 import pytest
+from helpers import ROOT, TINY, read_attempts, read_events, run_script
 
 import envs_reset_free
 import ibc_c_learning
 import ibc_sac_continuous
 import run_bookkeeping
-from helpers import ROOT, TINY, read_attempts, read_events, run_script
 
 SCRIPTS = ["ibc_sac_continuous.py", "ibc_c_learning.py"]
 MODULES = {"ibc_sac_continuous.py": ibc_sac_continuous, "ibc_c_learning.py": ibc_c_learning}
@@ -59,7 +59,11 @@ def test_accepted_actions_keep_the_state_finite_and_continuous(env_id):
     rng = np.random.default_rng(1)
     prev = obs["observation"]
     for t in range(400):
-        action = rng.choice([-1.0, 1.0], size=env.action_space.shape) if t % 3 == 0 else rng.uniform(-3, 3, env.action_space.shape)
+        action = (
+            rng.choice([-1.0, 1.0], size=env.action_space.shape)
+            if t % 3 == 0
+            else rng.uniform(-3, 3, env.action_space.shape)
+        )
         obs, *_ = env.step(action)
         o = obs["observation"]
         assert np.isfinite(o).all(), t
@@ -99,7 +103,10 @@ BAD_FLAGS = [
     (["--seed", "-1"], "--seed must be in [0, 2**32 - 1]"),
     (["--seed", str(2**32)], "--seed must be in [0, 2**32 - 1]"),
     (["--buffer-size", "100000000000"], "--buffer-size 100000000000 needs"),
-    (["--curriculum", "--num-curriculum-goals", "1000000", "--curriculum-pool-size", "1000000"], "per curriculum update"),
+    (
+        ["--curriculum", "--num-curriculum-goals", "1000000", "--curriculum-pool-size", "1000000"],
+        "per curriculum update",
+    ),
     (["--total-timesteps", "500"], "is not above --learning-starts"),
     (["--exp-name", "../../../x"], "must be a plain name"),
     (["--run-name", "a/b"], "must be a plain name"),
@@ -113,10 +120,12 @@ SAC_ONLY = [
 C_ONLY = [(["--w-clipping", "inf"], "--w-clipping must be finite")]
 
 
-@pytest.mark.parametrize("script, extra, message",
-                         [(s, e, m) for s in SCRIPTS for e, m in BAD_FLAGS]
-                         + [("ibc_sac_continuous.py", e, m) for e, m in SAC_ONLY]
-                         + [("ibc_c_learning.py", e, m) for e, m in C_ONLY])
+@pytest.mark.parametrize(
+    "script, extra, message",
+    [(s, e, m) for s in SCRIPTS for e, m in BAD_FLAGS]
+    + [("ibc_sac_continuous.py", e, m) for e, m in SAC_ONLY]
+    + [("ibc_c_learning.py", e, m) for e, m in C_ONLY],
+)
 def test_bad_flag_is_refused_before_anything_is_written(tmp_path, monkeypatch, capsys, script, extra, message):
     """In-process (the same main() as the command line; a subprocess per case would cost a torch import)."""
     monkeypatch.chdir(tmp_path)
@@ -132,11 +141,14 @@ def test_bad_flag_is_refused_before_anything_is_written(tmp_path, monkeypatch, c
 @pytest.mark.slow
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_bad_flag_on_the_command_line_is_one_line_and_exit_2(tmp_path, script):
-    res = run_script(script, ["--env-id", "FetchReach", "--learning-rate", "nan", "--seed", "-1"], cwd=tmp_path,
-                     timeout=60)
+    res = run_script(
+        script, ["--env-id", "FetchReach", "--learning-rate", "nan", "--seed", "-1"], cwd=tmp_path, timeout=60
+    )
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert [line[:41] for line in res.stderr.splitlines() if line.strip()] == [
-        "error: --learning-rate must be finite, go", "error: --seed must be in [0, 2**32 - 1] ("]
+        "error: --learning-rate must be finite, go",
+        "error: --seed must be in [0, 2**32 - 1] (",
+    ]
     assert not (tmp_path / "runs").exists()
 
 
@@ -146,7 +158,11 @@ def test_step_counts_accept_integer_scientific_notation(module):
         return run_bookkeeping.parse_step_counts(argv, module.Args)
 
     assert parse(["--total-timesteps", "2e6", "--seed", "3"]) == ["--total-timesteps", "2000000", "--seed", "3"]
-    assert parse(["--buffer-size=1e5", "--learning-rate", "3e-4"]) == ["--buffer-size=100000", "--learning-rate", "3e-4"]
+    assert parse(["--buffer-size=1e5", "--learning-rate", "3e-4"]) == [
+        "--buffer-size=100000",
+        "--learning-rate",
+        "3e-4",
+    ]
     assert parse(["--total-timesteps", "2.5e0"]) == ["--total-timesteps", "2.5e0"]  # tyro refuses
 
 
@@ -161,13 +177,21 @@ def test_adroit_notice_is_silenced(tmp_path):
 @pytest.mark.parametrize("module", [ibc_sac_continuous, ibc_c_learning])
 def test_default_run_names_name_the_variant_and_never_collide(module):
     args = module.Args(env_id="PointUMaze", seed=1)
-    names = {run_bookkeeping.default_run_name(module.Args(env_id="PointUMaze", curriculum=c, auxiliary=a))
-             for c in (True, False) for a in (True, False)}
+    names = {
+        run_bookkeeping.default_run_name(module.Args(env_id="PointUMaze", curriculum=c, auxiliary=a))
+        for c in (True, False)
+        for a in (True, False)
+    }
     assert len(names) == 4
-    assert "__naive__" in run_bookkeeping.default_run_name(module.Args(env_id="PointUMaze", curriculum=False, auxiliary=False))
-    assert "__fbrl__" in run_bookkeeping.default_run_name(module.Args(env_id="PointUMaze", curriculum=False,
-                                                             always_auxiliary=True))
-    assert "__oracle__" in run_bookkeeping.default_run_name(module.Args(env_id="PointUMaze", oracle=True, curriculum=False))
+    assert "__naive__" in run_bookkeeping.default_run_name(
+        module.Args(env_id="PointUMaze", curriculum=False, auxiliary=False)
+    )
+    assert "__fbrl__" in run_bookkeeping.default_run_name(
+        module.Args(env_id="PointUMaze", curriculum=False, always_auxiliary=True)
+    )
+    assert "__oracle__" in run_bookkeeping.default_run_name(
+        module.Args(env_id="PointUMaze", oracle=True, curriculum=False)
+    )
     assert str(os.getpid()) in run_bookkeeping.default_run_name(args)  # two processes in one second differ
 
 
@@ -192,8 +216,12 @@ def test_capture_video_changes_no_logged_number(tmp_path, env_id):
     for name, extra in (("plain", []), ("video", ["--capture-video"])):
         res = run_script("ibc_sac_continuous.py", flags + ["--run-name", name] + extra, cwd=tmp_path)
         assert res.returncode == 0, res.stderr[-2000:]
-        rows.append([(r["step"], r["success_rate"], r["return"], r["deployed_policy_metric"])
-                     for r in read_eval_csv(tmp_path / "runs" / name)])
+        rows.append(
+            [
+                (r["step"], r["success_rate"], r["return"], r["deployed_policy_metric"])
+                for r in read_eval_csv(tmp_path / "runs" / name)
+            ]
+        )
     assert rows[0] == rows[1]
     assert list((tmp_path / "videos" / "video").glob("*.mp4"))
 
@@ -204,11 +232,26 @@ def test_capture_video_changes_no_logged_number(tmp_path, env_id):
 @pytest.mark.slow
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_saves_the_model_and_closes_the_logs(tmp_path, sig, code):
-    flags = TINY + ["--env-id", "PointUMaze", "--total-timesteps", "1000000", "--save-model", "--run-name", "sig",
-                    "--log-frequency", "100"]
+    flags = TINY + [
+        "--env-id",
+        "PointUMaze",
+        "--total-timesteps",
+        "1000000",
+        "--save-model",
+        "--run-name",
+        "sig",
+        "--log-frequency",
+        "100",
+    ]
     env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=ROOT, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "ibc_sac_continuous.py")] + flags, cwd=tmp_path,
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, os.path.join(ROOT, "ibc_sac_continuous.py")] + flags,
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.time() + 120
     for line in proc.stdout:  # wait until the loop runs
         if line.startswith("step") or time.time() > deadline:
@@ -238,9 +281,18 @@ def test_deployed_policy_metric_charges_the_previous_evaluation(tmp_path, monkey
 
     monkeypatch.setattr(module, "evaluate", fake_evaluate)
     monkeypatch.chdir(tmp_path)
-    args = module.Args(env_id="PointUMaze", total_timesteps=500, eval_frequency=100, learning_starts=100,
-                       random_steps=500, critic_hidden_dim=16, actor_hidden_dim=16, batch_size=16,
-                       curriculum=False, run_name="arl")
+    args = module.Args(
+        env_id="PointUMaze",
+        total_timesteps=500,
+        eval_frequency=100,
+        learning_starts=100,
+        random_steps=500,
+        critic_hidden_dim=16,
+        actor_hidden_dim=16,
+        batch_size=16,
+        curriculum=False,
+        run_name="arl",
+    )
     module.train(args)
     rows = read_eval_csv(tmp_path / "runs" / "arl")
     steps = [int(r["step"]) for r in rows]
@@ -258,9 +310,18 @@ def test_oracle_episodes_last_the_evaluation_horizon(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     task = envs_reset_free.TASKS["TabletopManipulation"]
     assert task.eval_horizon > task.attempt_length
-    args = ibc_sac_continuous.Args(env_id="TabletopManipulation", total_timesteps=700, eval_frequency=10**6,
-                                   num_eval_episodes=1, learning_starts=600, random_steps=700, oracle=True,
-                                   critic_hidden_dim=16, actor_hidden_dim=16, batch_size=16)
+    args = ibc_sac_continuous.Args(
+        env_id="TabletopManipulation",
+        total_timesteps=700,
+        eval_frequency=10**6,
+        num_eval_episodes=1,
+        learning_starts=600,
+        random_steps=700,
+        oracle=True,
+        critic_hidden_dim=16,
+        actor_hidden_dim=16,
+        batch_size=16,
+    )
     run_dir = ibc_sac_continuous.train(args)["run_dir"]
     lengths = [n for _, succeeded, n in read_attempts(run_dir) if not succeeded]
     assert lengths and max(lengths) == task.eval_horizon

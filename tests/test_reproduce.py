@@ -15,14 +15,16 @@ import sys
 import time
 
 import pytest
+from helpers import ROOT
 
 import envs_reset_free
 from benchmarks import reproduce
-from helpers import ROOT
 
-TINY = ("--critic-hidden-dim 32 --actor-hidden-dim 32 --batch-size 32 --curriculum-pool-size 20 "
-        "--num-curriculum-goals 5 --curriculum-update-frequency 2 --eval-frequency 100 --num-eval-episodes 2 "
-        "--learning-starts 100 --random-steps 50 --log-frequency 100")
+TINY = (
+    "--critic-hidden-dim 32 --actor-hidden-dim 32 --batch-size 32 --curriculum-pool-size 20 "
+    "--num-curriculum-goals 5 --curriculum-update-frequency 2 --eval-frequency 100 --num-eval-episodes 2 "
+    "--learning-starts 100 --random-steps 50 --log-frequency 100"
+)
 
 
 @pytest.mark.parametrize("figure", list(reproduce.PRESETS))
@@ -52,9 +54,24 @@ def test_bad_variant_is_refused(capsys):
 
 
 def check_sweep(tmp_path, executor_flags):
-    argv = ["--env-ids", "PointUMaze", "TabletopManipulation", "--variants", "ibc", "naive", "--seeds", "1", "2",
-            "--total-timesteps", "150", f"--extra-flags={TINY}", "--runs-dir", str(tmp_path / "runs"),
-            "--figures-dir", str(tmp_path / "figures")]
+    argv = [
+        "--env-ids",
+        "PointUMaze",
+        "TabletopManipulation",
+        "--variants",
+        "ibc",
+        "naive",
+        "--seeds",
+        "1",
+        "2",
+        "--total-timesteps",
+        "150",
+        f"--extra-flags={TINY}",
+        "--runs-dir",
+        str(tmp_path / "runs"),
+        "--figures-dir",
+        str(tmp_path / "figures"),
+    ]
     runs = reproduce.main(argv + executor_flags)
     assert len(runs) == 8
     for r in runs:
@@ -88,8 +105,21 @@ def test_submitit_sweep_with_its_local_executor(tmp_path):
 
 # ---- run directories: a live run is never started twice, foreign data never deleted ----------
 def tiny_argv(tmp_path, total=150):
-    return ["--env-ids", "PointUMaze", "--variants", "ibc", "--seeds", "1", "--total-timesteps", str(total),
-            f"--extra-flags={TINY}", "--runs-dir", str(tmp_path / "runs"), "--figures-dir", str(tmp_path / "figures")]
+    return [
+        "--env-ids",
+        "PointUMaze",
+        "--variants",
+        "ibc",
+        "--seeds",
+        "1",
+        "--total-timesteps",
+        str(total),
+        f"--extra-flags={TINY}",
+        "--runs-dir",
+        str(tmp_path / "runs"),
+        "--figures-dir",
+        str(tmp_path / "figures"),
+    ]
 
 
 def error_lines(err):
@@ -139,8 +169,14 @@ def test_a_run_dir_stopped_before_its_first_checkpoint_is_cleared_file_by_file(t
     (run,) = reproduce.expand(reproduce.Args(env_ids=["PointUMaze"], variants=["ibc"], seeds=[1]))
     run_dir = runs_dir / run.name
     run_dir.mkdir(parents=True)
-    for name in ("eval.csv", "attempts.csv", "run_config.json", "events.out.tfevents.1.host.1.0", "run.lock",
-                 "checkpoint_000000005000.pt.tmp"):  # what the scripts write before their first checkpoint
+    for name in (
+        "eval.csv",
+        "attempts.csv",
+        "run_config.json",
+        "events.out.tfevents.1.host.1.0",
+        "run.lock",
+        "checkpoint_000000005000.pt.tmp",
+    ):  # what the scripts write before their first checkpoint
         (run_dir / name).write_text("step\n")
     assert reproduce.claim_run_dir(run, str(runs_dir)) is True
     assert not run_dir.exists()
@@ -152,19 +188,22 @@ def test_a_run_dir_stopped_before_its_first_checkpoint_is_cleared_file_by_file(t
 
 
 # ---- --extra-flags may not set what the sweep sets -------------------------------------------
-@pytest.mark.parametrize("extra, flag, option", [
-    ("--seed 3", "--seed", "--seeds"),
-    ("--bf16 --seed=3", "--seed", "--seeds"),
-    ("--env_id PointUMaze", "--env-id", "--env-ids"),
-    ("--env-id=FetchReach", "--env-id", "--env-ids"),
-    ("--run-name mine", "--run-name", "--runs-dir"),
-    ("--total_timesteps=500", "--total-timesteps", "--total-timesteps"),
-    ("--no-curriculum", "--no-curriculum", "--variants"),
-    ("--curriculum", "--curriculum", "--variants"),
-    ("--no_auxiliary", "--no-auxiliary", "--variants"),
-    ("--always-auxiliary", "--always-auxiliary", "--variants"),
-    ("--num-eval-episodes 4 --oracle", "--oracle", "--variants"),
-])
+@pytest.mark.parametrize(
+    "extra, flag, option",
+    [
+        ("--seed 3", "--seed", "--seeds"),
+        ("--bf16 --seed=3", "--seed", "--seeds"),
+        ("--env_id PointUMaze", "--env-id", "--env-ids"),
+        ("--env-id=FetchReach", "--env-id", "--env-ids"),
+        ("--run-name mine", "--run-name", "--runs-dir"),
+        ("--total_timesteps=500", "--total-timesteps", "--total-timesteps"),
+        ("--no-curriculum", "--no-curriculum", "--variants"),
+        ("--curriculum", "--curriculum", "--variants"),
+        ("--no_auxiliary", "--no-auxiliary", "--variants"),
+        ("--always-auxiliary", "--always-auxiliary", "--variants"),
+        ("--num-eval-episodes 4 --oracle", "--oracle", "--variants"),
+    ],
+)
 def test_extra_flags_may_not_set_what_the_sweep_sets(extra, flag, option, capsys):
     with pytest.raises(SystemExit) as e:
         reproduce.main(["--env-ids", "PointUMaze", "--seeds", "1", f"--extra-flags={extra}", "--dry-run"])
@@ -200,8 +239,18 @@ def test_plot_without_evaluations_refuses_and_keeps_the_figure(source, tmp_path,
     (figures / "ablation.png").write_bytes(b"the committed figure")
     (figures / "ablation.md").write_text("the committed table\n")
     (tmp_path / "empty").mkdir()
-    argv = ["--env-ids", "PointUMaze", "--seeds", "1", "2", "--plot", "--runs-dir", str(tmp_path / "runs"),
-            "--figures-dir", str(figures)] + (["--from", str(tmp_path / "empty")] if source == "from" else [])
+    argv = [
+        "--env-ids",
+        "PointUMaze",
+        "--seeds",
+        "1",
+        "2",
+        "--plot",
+        "--runs-dir",
+        str(tmp_path / "runs"),
+        "--figures-dir",
+        str(figures),
+    ] + (["--from", str(tmp_path / "empty")] if source == "from" else [])
     with pytest.raises(SystemExit) as e:
         reproduce.main(argv)
     assert e.value.code != 0
@@ -214,9 +263,29 @@ def test_plot_without_evaluations_refuses_and_keeps_the_figure(source, tmp_path,
 
 def test_plot_from_the_committed_eval_files_redraws_the_committed_table(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
-    reproduce.main(["--figure", "ablation", "--scale", "cpu", "--env-ids", "PointUMaze", "--variants", "ibc", "naive",
-                    "ibc-no-bidirectional", "--seeds", "1", "2", "3", "--plot", "--from", "figures/ablation_eval",
-                    "--figures-dir", str(tmp_path)])
+    reproduce.main(
+        [
+            "--figure",
+            "ablation",
+            "--scale",
+            "cpu",
+            "--env-ids",
+            "PointUMaze",
+            "--variants",
+            "ibc",
+            "naive",
+            "ibc-no-bidirectional",
+            "--seeds",
+            "1",
+            "2",
+            "3",
+            "--plot",
+            "--from",
+            "figures/ablation_eval",
+            "--figures-dir",
+            str(tmp_path),
+        ]
+    )
     with open(os.path.join(ROOT, "figures", "ablation.md")) as f:
         assert (tmp_path / "ablation.md").read_text() == f.read()
     assert (tmp_path / "ablation.png").stat().st_size > 10_000
@@ -234,12 +303,29 @@ def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_step
             for seed, rates in success.items():
                 rows = "".join(f"{s},1.0,{r},-10,{s}\n" for s, r in zip((0, 250_000, 500_000, 1_000_000), rates))
                 (evals / f"{env_id}__{variant}__{scale}__s{seed}.csv").write_text(
-                    "step,wall_seconds,success_rate,return,deployed_policy_metric\n" + rows)
+                    "step,wall_seconds,success_rate,return,deployed_policy_metric\n" + rows
+                )
     saved = []
     savefig = matplotlib.figure.Figure.savefig
-    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: (saved.append(fig), savefig(fig, *a, **k)))
-    reproduce.main(["--figure", "earl", "--scale", scale, "--seeds", "1", "2", "--plot", "--from", str(evals),
-                    "--figures-dir", str(tmp_path / "figures")])
+    monkeypatch.setattr(
+        matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: (saved.append(fig), savefig(fig, *a, **k))
+    )
+    reproduce.main(
+        [
+            "--figure",
+            "earl",
+            "--scale",
+            scale,
+            "--seeds",
+            "1",
+            "2",
+            "--plot",
+            "--from",
+            str(evals),
+            "--figures-dir",
+            str(tmp_path / "figures"),
+        ]
+    )
     assert (tmp_path / "figures" / "earl.png").stat().st_size > 10_000
     table = (tmp_path / "figures" / "earl.png").with_suffix(".md").read_text()
     assert "| variant | 250,000 steps | 500,000 steps | 1,000,000 steps |" in table
@@ -292,8 +378,15 @@ def interrupt_sweep(tmp_path, signum, ready):
     """Start a one-run sweep as its own process, wait until ``ready(log text)``, send it ``signum``,
     and return (exit code, stdout, stderr).  Any run left alive is killed (and the test fails)."""
     argv = [sys.executable, "-m", "benchmarks.reproduce"] + tiny_argv(tmp_path, total=100_000)
-    proc = subprocess.Popen(argv, cwd=ROOT, env=dict(os.environ, MUJOCO_GL="egl"), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, preexec_fn=default_signals)
+    proc = subprocess.Popen(
+        argv,
+        cwd=ROOT,
+        env=dict(os.environ, MUJOCO_GL="egl"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_signals,
+    )
     try:
         deadline = time.time() + 90
         logs = tmp_path / "runs" / "_logs"
@@ -316,8 +409,9 @@ def interrupt_sweep(tmp_path, signum, ready):
 def check_interrupted(code, out, err):
     assert code == 3, (out, err)
     (line,) = error_lines(err)
-    assert line.startswith("error: interrupted by ") and line.endswith("1 of 1 runs did not finish; the same command "
-                                                                      "resumes them")
+    assert line.startswith("error: interrupted by ") and line.endswith(
+        "1 of 1 runs did not finish; the same command resumes them"
+    )
     assert "Traceback" not in out + err and "FAILED" not in out + err
 
 

@@ -12,15 +12,26 @@ import time
 import numpy as np
 import pytest
 import torch
+from helpers import ROOT, TINY, read_attempts, read_events, read_scalars
 
 import ibc_c_learning
 import ibc_sac_continuous
 import run_bookkeeping
-from helpers import ROOT, TINY, read_attempts, read_events, read_scalars
 
-TINY_KW = dict(critic_hidden_dim=32, actor_hidden_dim=32, batch_size=32, curriculum_pool_size=20,
-               num_curriculum_goals=5, curriculum_update_frequency=2, eval_frequency=200, num_eval_episodes=2,
-               learning_starts=100, random_steps=50, log_frequency=100, torch_deterministic=True)
+TINY_KW = dict(
+    critic_hidden_dim=32,
+    actor_hidden_dim=32,
+    batch_size=32,
+    curriculum_pool_size=20,
+    num_curriculum_goals=5,
+    curriculum_update_frequency=2,
+    eval_frequency=200,
+    num_eval_episodes=2,
+    learning_starts=100,
+    random_steps=50,
+    log_frequency=100,
+    torch_deterministic=True,
+)
 TOTAL = 400
 TIMING_TAGS = {"charts/SPS", "curriculum/update_seconds"}
 
@@ -69,8 +80,11 @@ def scalars(run_dir):
 def start_long_run(tmp_path, extra_flags, until_step):
     """ibc_sac_continuous.py on PointUMaze with a budget it never reaches, run as a subprocess and
     read until its progress line passes ``until_step``: (process, command, environment)."""
-    flags = TINY + ["--env-id", "PointUMaze", "--total-timesteps", "100000", "--run-name", "job",
-                    "--log-frequency", "100"] + extra_flags
+    flags = (
+        TINY
+        + ["--env-id", "PointUMaze", "--total-timesteps", "100000", "--run-name", "job", "--log-frequency", "100"]
+        + extra_flags
+    )
     env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=ROOT, PYTHONUNBUFFERED="1")
     cmd = [sys.executable, os.path.join(ROOT, "ibc_sac_continuous.py")] + flags
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -91,8 +105,12 @@ def stop_inside(run_dir, mode):
     pytest.skip(f"no {mode} attempt to stop inside")
 
 
-CASES = [(ibc_sac_continuous, "FetchReach", "auxiliary"), (ibc_sac_continuous, "TabletopManipulation", "forward"),
-         (ibc_c_learning, "PointUMaze", "auxiliary"), (ibc_c_learning, "TabletopManipulation", "forward")]
+CASES = [
+    (ibc_sac_continuous, "FetchReach", "auxiliary"),
+    (ibc_sac_continuous, "TabletopManipulation", "forward"),
+    (ibc_c_learning, "PointUMaze", "auxiliary"),
+    (ibc_c_learning, "TabletopManipulation", "forward"),
+]
 
 
 @pytest.mark.slow
@@ -147,9 +165,10 @@ def test_a_scheduler_signal_checkpoints_and_the_same_command_resumes(tmp_path, s
     assert proc.returncode == 128 + sig, err[-2000:]
     assert "run the same command to resume" in out
     (ckpt,) = [f for f in os.listdir(tmp_path / "runs" / "job") if f.startswith("checkpoint") and f.endswith(".pt")]
-    step = int(ckpt[len("checkpoint_"):-3])
-    res = subprocess.run(cmd + ["--total-timesteps", str(step + 200)], cwd=tmp_path, env=env,
-                         capture_output=True, text=True, timeout=300)
+    step = int(ckpt[len("checkpoint_") : -3])
+    res = subprocess.run(
+        cmd + ["--total-timesteps", str(step + 200)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     resume_lines = [line for line in res.stdout.splitlines() if line.startswith("resuming")]
     assert resume_lines == [f"resuming runs/job from step {step} ({ckpt})"]
@@ -194,10 +213,13 @@ def test_a_killed_run_resumes_with_every_attempt_row_up_to_its_checkpoint(tmp_pa
     ckpt = run_bookkeeping.load_checkpoint(run_bookkeeping.latest_checkpoint(str(run_dir)))
     counted = len(ckpt["run"]["log"]["recent_modes"])  # attempts the checkpoint knows of
     with open(run_dir / "attempts.csv") as f:
-        on_disk = [line for line in f.read().split("\n")[1:] if line.count(",") == 3 and int(line.split(",")[0]) <= step]
+        on_disk = [
+            line for line in f.read().split("\n")[1:] if line.count(",") == 3 and int(line.split(",")[0]) <= step
+        ]
     assert len(on_disk) == counted, "rows the checkpoint counts are missing from attempts.csv"
-    res = subprocess.run(cmd + ["--total-timesteps", str(step + 200)],
-                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    res = subprocess.run(
+        cmd + ["--total-timesteps", str(step + 200)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     steps = [int(line.split(",")[0]) for line in open(run_dir / "attempts.csv").read().splitlines()[1:]]
     assert steps == sorted(steps) and len(read_attempts(str(run_dir))) == len(steps) > counted

@@ -8,15 +8,26 @@ import subprocess
 import sys
 
 import pytest
+from helpers import ROOT, TINY, read_scalars
 
 import ibc_c_learning
 import ibc_sac_continuous
 import run_bookkeeping
-from helpers import ROOT, TINY, read_scalars
 
-TINY_KW = dict(critic_hidden_dim=32, actor_hidden_dim=32, batch_size=32, curriculum_pool_size=20,
-               num_curriculum_goals=5, curriculum_update_frequency=2, eval_frequency=100, num_eval_episodes=2,
-               learning_starts=100, random_steps=50, log_frequency=100, env_id="PointUMaze")
+TINY_KW = dict(
+    critic_hidden_dim=32,
+    actor_hidden_dim=32,
+    batch_size=32,
+    curriculum_pool_size=20,
+    num_curriculum_goals=5,
+    curriculum_update_frequency=2,
+    eval_frequency=100,
+    num_eval_episodes=2,
+    learning_starts=100,
+    random_steps=50,
+    log_frequency=100,
+    env_id="PointUMaze",
+)
 TIMING_TAGS = {"charts/SPS", "curriculum/update_seconds"}
 
 
@@ -44,10 +55,17 @@ def main_error(module, argv, capsys):
 def test_a_second_process_on_a_running_run_is_refused_naming_the_holder(tmp_path, monkeypatch, capsys, module):
     monkeypatch.chdir(tmp_path)
     os.makedirs("runs/busy")
-    holder = subprocess.Popen([sys.executable, "-c", "import fcntl, sys, time\n"
-                               "f = open('runs/busy/run.lock', 'a+'); fcntl.flock(f, fcntl.LOCK_EX)\n"
-                               "f.write('4242\\n'); f.flush(); print('locked', flush=True); time.sleep(60)"],
-                              stdout=subprocess.PIPE, text=True)
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import fcntl, sys, time\n"
+            "f = open('runs/busy/run.lock', 'a+'); fcntl.flock(f, fcntl.LOCK_EX)\n"
+            "f.write('4242\\n'); f.flush(); print('locked', flush=True); time.sleep(60)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "locked"
         code, errors, err = main_error(module, ["--run-name", "busy", "--env-id", "PointUMaze"], capsys)
@@ -116,7 +134,8 @@ def test_no_good_checkpoint_is_one_error_line_and_the_logs_stay_as_they_were(tmp
         open(path, "wb").write(b"\0" * 100)
     before = {f: open(f"runs/bad/{f}").read() for f in ("eval.csv", "attempts.csv")}
     args = ["--run-name", "bad", "--total-timesteps", "300", "--checkpoint-frequency", "100"] + [
-        f"--{k.replace('_', '-')}={v}" for k, v in TINY_KW.items()]
+        f"--{k.replace('_', '-')}={v}" for k, v in TINY_KW.items()
+    ]
     code, errors, err = main_error(ibc_sac_continuous, args, capsys)
     assert code == 1 and len(errors) == 1 and "no checkpoint of runs/bad verifies" in errors[0], err
     assert "Traceback" not in err
@@ -127,8 +146,12 @@ def test_checkpoint_writes_leave_no_temporary_and_keep_digests_of_the_kept_ones_
     monkeypatch.chdir(tmp_path)
     train("k", 400)
     files = sorted(f for f in os.listdir("runs/k") if f.startswith("checkpoint"))
-    assert files == ["checkpoint_000000000300.pt", "checkpoint_000000000300.pt.sha256",
-                     "checkpoint_000000000400.pt", "checkpoint_000000000400.pt.sha256"]
+    assert files == [
+        "checkpoint_000000000300.pt",
+        "checkpoint_000000000300.pt.sha256",
+        "checkpoint_000000000400.pt",
+        "checkpoint_000000000400.pt.sha256",
+    ]
 
 
 @pytest.mark.slow
@@ -137,16 +160,20 @@ def test_a_file_size_limit_is_one_error_line_and_the_last_good_checkpoint_stays_
     flags = TINY + ["--env-id", "PointUMaze", "--run-name", "f", "--checkpoint-frequency", "100"]
     env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=ROOT)
     cmd = [sys.executable, os.path.join(ROOT, "ibc_sac_continuous.py")] + flags
-    subprocess.run(cmd + ["--total-timesteps", "200"], cwd=tmp_path, env=env, capture_output=True, check=True,
-                   timeout=300)
-    limit = os.path.getsize(tmp_path / "runs/f/checkpoint_000000000200.pt") + 2_000  # a later one, with more replay, does not fit
+    subprocess.run(
+        cmd + ["--total-timesteps", "200"], cwd=tmp_path, env=env, capture_output=True, check=True, timeout=300
+    )
+    limit = (
+        os.path.getsize(tmp_path / "runs/f/checkpoint_000000000200.pt") + 2_000
+    )  # a later one, with more replay, does not fit
     cmd += ["--total-timesteps", "400"]
 
     def small_files():
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
-    res = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
-                         preexec_fn=small_files)
+    res = subprocess.run(
+        cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300, preexec_fn=small_files
+    )
     errors = [line for line in res.stderr.splitlines() if line.startswith("error:")]
     assert res.returncode == 1 and len(errors) == 1, res.stderr[-3000:]
     assert "cannot write a checkpoint" in errors[0] and "Traceback" not in res.stderr
@@ -196,12 +223,15 @@ def test_stop_signals_cover_a_closed_terminal_and_a_second_ctrl_c_stops_at_once(
 # ---------------------------------------------------------------------------------------------
 # flags that would fail later
 # ---------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("extra, message", [
-    (["--num-eval-episodes", str(2**63 - 1)], "--num-eval-episodes 9223372036854775807 is above its limit"),
-    (["--critic-hidden-dim", "10000000"], "GiB of networks"),
-    (["--run-name", "x" * 300], "at most 200 characters"),
-    (["--run-name", "."], "must be a plain name"),
-])
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--num-eval-episodes", str(2**63 - 1)], "--num-eval-episodes 9223372036854775807 is above its limit"),
+        (["--critic-hidden-dim", "10000000"], "GiB of networks"),
+        (["--run-name", "x" * 300], "at most 200 characters"),
+        (["--run-name", "."], "must be a plain name"),
+    ],
+)
 def test_sizes_and_names_that_would_fail_later_are_refused_up_front(tmp_path, monkeypatch, capsys, extra, message):
     monkeypatch.chdir(tmp_path)
     code, errors, err = main_error(ibc_sac_continuous, ["--env-id", "FetchReach"] + extra, capsys)

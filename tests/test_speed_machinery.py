@@ -10,18 +10,31 @@ import numpy as np
 import pytest
 import torch
 import torch.nn as nn
+from helpers import read_scalars
 
 import ibc_c_learning
 import ibc_sac_continuous
-from helpers import read_scalars
 
-SAC = SimpleNamespace(module=ibc_sac_continuous, plain=ibc_sac_continuous.Critic, fused=ibc_sac_continuous.FusedCritic,
-                      many=ibc_sac_continuous.q_values_for_many_actions, agent=ibc_sac_continuous.SACAgent,
-                      sizes=(6, 2, 8, 16, 2), heads=("q1", "q2"), layers="heads")
-C_LEARNING = SimpleNamespace(module=ibc_c_learning, plain=ibc_c_learning.Classifier,
-                             fused=ibc_c_learning.FusedClassifier, many=ibc_c_learning.logits_for_many_actions,
-                             agent=ibc_c_learning.CLearningAgent, sizes=(7, 3, 16, 2), heads=("c1", "c2"),
-                             layers="layers")
+SAC = SimpleNamespace(
+    module=ibc_sac_continuous,
+    plain=ibc_sac_continuous.Critic,
+    fused=ibc_sac_continuous.FusedCritic,
+    many=ibc_sac_continuous.q_values_for_many_actions,
+    agent=ibc_sac_continuous.SACAgent,
+    sizes=(6, 2, 8, 16, 2),
+    heads=("q1", "q2"),
+    layers="heads",
+)
+C_LEARNING = SimpleNamespace(
+    module=ibc_c_learning,
+    plain=ibc_c_learning.Classifier,
+    fused=ibc_c_learning.FusedClassifier,
+    many=ibc_c_learning.logits_for_many_actions,
+    agent=ibc_c_learning.CLearningAgent,
+    sizes=(7, 3, 16, 2),
+    heads=("c1", "c2"),
+    layers="layers",
+)
 SCRIPTS = pytest.mark.parametrize("s", [SAC, C_LEARNING], ids=["sac", "c_learning"])
 BF16 = dict(rtol=3e-2, atol=3e-2)  # bf16 keeps 8 bits of mantissa
 
@@ -101,8 +114,11 @@ def test_the_flag_picks_the_form(s):
 
 
 def small_batch(s, rng, in_dim=10, act_dim=2, batch=8):
-    b = {"x": rng.normal(size=(batch, in_dim)), "x_next": rng.normal(size=(batch, in_dim)),
-         "action": rng.uniform(-1, 1, (batch, act_dim))}
+    b = {
+        "x": rng.normal(size=(batch, in_dim)),
+        "x_next": rng.normal(size=(batch, in_dim)),
+        "action": rng.uniform(-1, 1, (batch, act_dim)),
+    }
     if s is SAC:
         return b | {"reward": -rng.integers(0, 2, batch).astype(np.float32)}
     return b | {"n_next": batch // 2}
@@ -110,8 +126,10 @@ def small_batch(s, rng, in_dim=10, act_dim=2, batch=8):
 
 def twin_agents(s, **flags):
     """A plain-form agent and a fused-form one with the same weights."""
-    make = {fused: s.module.Args(critic_hidden_dim=16, actor_hidden_dim=16, batch_size=8, fused_critic=fused, **flags)
-            for fused in (False, True)}
+    make = {
+        fused: s.module.Args(critic_hidden_dim=16, actor_hidden_dim=16, batch_size=8, fused_critic=fused, **flags)
+        for fused in (False, True)
+    }
     torch.manual_seed(0)
     plain = s.agent(10, 2, make[False], torch.device("cpu"))
     for net in (plain.critic, plain.critic_target):
@@ -135,9 +153,13 @@ def test_agent_updates_are_the_same_with_either_form(s):
             out[name] = agent.update(batch, step)
         assert set(out["plain"]) == set(out["fused"])
         for k in out["plain"]:
-            torch.testing.assert_close(torch.as_tensor(out["fused"][k]), torch.as_tensor(out["plain"][k]), rtol=1e-4, atol=1e-5)
+            torch.testing.assert_close(
+                torch.as_tensor(out["fused"][k]), torch.as_tensor(out["plain"][k]), rtol=1e-4, atol=1e-5
+            )
         # the gradients the last update left (critic loss, then actor loss) are the same gradients
-        for layer, *members in zip(getattr(fused.critic, s.layers), *(linears(getattr(plain.critic, h)) for h in s.heads)):
+        for layer, *members in zip(
+            getattr(fused.critic, s.layers), *(linears(getattr(plain.critic, h)) for h in s.heads)
+        ):
             for e, linear in enumerate(members):
                 torch.testing.assert_close(layer.weight.grad[e], linear.weight.grad.T, rtol=1e-4, atol=1e-6)
         for p, f in zip(plain.actor.parameters(), fused.actor.parameters()):
@@ -193,12 +215,17 @@ def test_run_in_bf16_is_autocast_around_forward_with_float32_outputs(s, form):
 
 @SCRIPTS
 def test_bf16_agents_wrap_all_three_networks_and_keep_their_state_dict(s):
-    agents = {bf16: s.agent(10, 2, s.module.Args(critic_hidden_dim=16, actor_hidden_dim=16, bf16=bf16), torch.device("cpu"))
-              for bf16 in (False, True)}
+    agents = {
+        bf16: s.agent(10, 2, s.module.Args(critic_hidden_dim=16, actor_hidden_dim=16, bf16=bf16), torch.device("cpu"))
+        for bf16 in (False, True)
+    }
     for name in ("actor", "critic", "critic_target"):
         assert getattr(getattr(agents[True], name), "runs_in_bf16", False)
         assert not hasattr(getattr(agents[False], name), "runs_in_bf16")
-    keys = {bf16: {k: list(v) for k, v in agent.state_dict().items() if isinstance(v, dict)} for bf16, agent in agents.items()}
+    keys = {
+        bf16: {k: list(v) for k, v in agent.state_dict().items() if isinstance(v, dict)}
+        for bf16, agent in agents.items()
+    }
     assert keys[True] == keys[False]
 
 
@@ -232,7 +259,7 @@ def test_the_value_function_is_the_same_with_either_form(s):
 
     task = envs_reset_free.TASKS["PointUMaze"]
     in_dim = task.observation_dim + (2 * task.goal_dim if s is SAC else task.goal_dim)
-    values = []
+    values, plain_agent = [], None
     for fused in (False, True):
         args = s.module.Args(critic_hidden_dim=16, actor_hidden_dim=16, fused_critic=fused)
         torch.manual_seed(0)
@@ -266,10 +293,23 @@ def test_no_fused_critic_trains(s, tmp_path, monkeypatch):
 
     monkeypatch.setattr(s.module, s.agent.__name__, Recording)
     flags = dict(curriculum=True, bf16=True) if s is C_LEARNING else {}
-    args = s.module.Args(env_id="PointUMaze", fused_critic=False, total_timesteps=300, critic_hidden_dim=32,
-                         actor_hidden_dim=32, batch_size=32, curriculum_pool_size=20, num_curriculum_goals=5,
-                         curriculum_update_frequency=1, eval_frequency=300, num_eval_episodes=1, learning_starts=100,
-                         random_steps=50, log_frequency=100, **flags)
+    args = s.module.Args(
+        env_id="PointUMaze",
+        fused_critic=False,
+        total_timesteps=300,
+        critic_hidden_dim=32,
+        actor_hidden_dim=32,
+        batch_size=32,
+        curriculum_pool_size=20,
+        num_curriculum_goals=5,
+        curriculum_update_frequency=1,
+        eval_frequency=300,
+        num_eval_episodes=1,
+        learning_starts=100,
+        random_steps=50,
+        log_frequency=100,
+        **flags,
+    )
     run_dir = s.module.train(args)["run_dir"]
     assert built and all(type(a.critic) is s.plain for a in built)
     scalars = read_scalars(run_dir)

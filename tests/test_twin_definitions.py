@@ -8,17 +8,42 @@ import os
 
 from helpers import ROOT
 
-TWINS = ["TrajectoryPool", "goal_distances", "initial_state_distances", "values_at_every_state", "pool_values",
-         "value_bias_scale", "curriculum_cost", "match_curriculum", "BidirectionalCurriculum", "target_pairs", "TaskGoals",
-         "draw_goal", "goals_image", "next_mode", "mlp", "EnsembleLinear", "run_in_bf16", "forward_in_bf16", "main"]
+TWINS = [
+    "TrajectoryPool",
+    "goal_distances",
+    "initial_state_distances",
+    "values_at_every_state",
+    "pool_values",
+    "value_bias_scale",
+    "curriculum_cost",
+    "match_curriculum",
+    "BidirectionalCurriculum",
+    "target_pairs",
+    "TaskGoals",
+    "draw_goal",
+    "goals_image",
+    "next_mode",
+    "mlp",
+    "EnsembleLinear",
+    "run_in_bf16",
+    "forward_in_bf16",
+    "main",
+]
 
 
 def definitions(script):
     src = open(os.path.join(ROOT, script)).read()
     tree = ast.parse(src)
     out = {n.name: ast.get_source_segment(src, n) for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
-    out.update({t.id: ast.get_source_segment(src, n) for n in tree.body if isinstance(n, ast.Assign)
-                for t in n.targets if isinstance(t, ast.Name)})
+    out.update(
+        {
+            t.id: ast.get_source_segment(src, n)
+            for n in tree.body
+            if isinstance(n, ast.Assign)
+            for t in n.targets
+            if isinstance(t, ast.Name)
+        }
+    )
     return out
 
 
@@ -40,44 +65,61 @@ def train_lines(script):
 # distance that C-learning's evaluation reports too.  A change to one loop that is not made to
 # the other fails here; if it is meant, add its lines below.
 SAC_ONLY_TRAIN_LINES = [
-    'in_dim = task.observation_dim + 2 * task.goal_dim',
-    '# ---- Algorithm 1, line 1 (input): the two agents, each with its own HER buffer -------------',
-    'agents = {m: SACAgent(in_dim, act_dim, args, device) for m in modes}',
-    'buffers = {m: HERReplayBuffer(args.buffer_size, task.observation_dim, task.goal_dim, act_dim,',
-    'lambda ag, g, m=m: env.compute_reward(ag, g, {"mode": m}), args.her_future_k, rng)',
-    'for m in modes}',
+    "in_dim = task.observation_dim + 2 * task.goal_dim",
+    "# ---- Algorithm 1, line 1 (input): the two agents, each with its own HER buffer -------------",
+    "agents = {m: SACAgent(in_dim, act_dim, args, device) for m in modes}",
+    "m: HERReplayBuffer(",
+    "args.buffer_size,",
+    "task.observation_dim,",
+    "task.goal_dim,",
+    "act_dim,",
+    'lambda ag, g, m=m: env.compute_reward(ag, g, {"mode": m}),',
+    "args.her_future_k,",
+    "rng,",
+    ")",
     'value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma)',
     "# ends, so that HER can relabel them with the attempt's later states.",
     'success, ret, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes, args.capture_video)',
-    'run.evaluation(global_step, {"success_rate": success, "return": ret,',
-    'action = agent.act(agent_input(obs), deterministic=False)',
+    '{"success_rate": success, "return": ret, "deployed_policy_metric": deployed_policy_metric},',
+    "action = agent.act(agent_input(obs), deterministic=False)",
     "next_obs, reward, terminated, truncated, info = env.step(action)  # line 7: s', r",
-    'for key, value in (("obs", obs["observation"]), ("ag", obs["achieved_goal"]), ("goal", obs["desired_goal"]),',
-    '("next_ag", next_obs["achieved_goal"])):',
-    '*(np.asarray(attempt[k]) for k in ("obs", "ag", "goal", "action", "next_obs", "next_ag")))',
+    '("ag", obs["achieved_goal"]),',
+    '("goal", obs["desired_goal"]),',
+    '("next_ag", next_obs["achieved_goal"]),',
+    '*(np.asarray(attempt[k]) for k in ("obs", "ag", "goal", "action", "next_obs", "next_ag"))',
 ]
 C_LEARNING_ONLY_TRAIN_LINES = [
     'goal_dim = task.observation_dim if args.goal_space == "state" else task.goal_dim  # the classifier\'s goals',
-    'in_dim = task.observation_dim + goal_dim',
-    '# ---- Algorithm 1, line 1 (input): the two agents, each with its own replay buffer (no rewards stored)',
-    'agents = {m: CLearningAgent(in_dim, act_dim, args, device) for m in modes}',
-    'buffers = {m: CLearningReplayBuffer(args.buffer_size, task.observation_dim, goal_dim, act_dim,',
-    'args.relabel_next_prob, rng) for m in modes}',
-    'view = goal_space_view(task, args.goal_space, init_obs[0])',
-    'value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma,',
-    '(lambda states: states) if args.goal_space == "state" else task.phi_f_of)',
+    "in_dim = task.observation_dim + goal_dim",
+    "# ---- Algorithm 1, line 1 (input): the two agents, each with its own replay buffer (no rewards stored)",
+    "agents = {m: CLearningAgent(in_dim, act_dim, args, device) for m in modes}",
+    "m: CLearningReplayBuffer(args.buffer_size, task.observation_dim, goal_dim, act_dim, args.relabel_next_prob, rng)",
+    "view = goal_space_view(task, args.goal_space, init_obs[0])",
+    "value_fn = make_value_fn(",
+    'agents["forward"],',
+    "task,",
+    "args.curriculum_value_samples,",
+    "args.gamma,",
+    '(lambda states: states) if args.goal_space == "state" else task.phi_f_of,',
+    ")",
     "# ends.  C-learning's relabelling needs only s', so the second one only keeps this loop",
     "# the same as ibc_sac_continuous.py's, where HER relabels with the attempt's later states.",
-    'success, ret, distance, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes,',
-    'args.capture_video, view)',
-    'run.evaluation(global_step, {"success_rate": success, "return": ret, "normalized_distance": distance,',
-    'seen = view(obs, mode)',
-    'action = agent.act(agent_input(seen), deterministic=False)',
-    'next_obs, _reward, terminated, truncated, info = env.step(action)  # line 7; the reward is never used',
-    'for key, value in (("obs", obs["observation"]), ("ag", seen["achieved_goal"]),',
-    '("next_ag", view(next_obs, mode)["achieved_goal"])):',
-    '# success thresholds enter only here (the switching rule) and in reporting',
-    '*(np.asarray(attempt[k]) for k in ("obs", "ag", "action", "next_obs", "next_ag")))',
+    "success, ret, distance, frames = evaluate(",
+    'agents["forward"], eval_env, args.num_eval_episodes, args.capture_video, view',
+    ")",
+    "{",
+    '"success_rate": success,',
+    '"return": ret,',
+    '"normalized_distance": distance,',
+    '"deployed_policy_metric": deployed_policy_metric,',
+    "},",
+    "seen = view(obs, mode)",
+    "action = agent.act(agent_input(seen), deterministic=False)",
+    "next_obs, _reward, terminated, truncated, info = env.step(action)  # line 7; the reward is never used",
+    '("ag", seen["achieved_goal"]),',
+    '("next_ag", view(next_obs, mode)["achieved_goal"]),',
+    "# success thresholds enter only here (the switching rule) and in reporting",
+    '*(np.asarray(attempt[k]) for k in ("obs", "ag", "action", "next_obs", "next_ag"))',
 ]
 
 
