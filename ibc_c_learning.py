@@ -57,6 +57,9 @@ class Args:
     """if toggled, record the first (counted) episode of every evaluation to `videos/<run-name>/`"""
     save_model: bool = False
     """if toggled, save both agents to `runs/<run-name>/<exp-name>.cleanrl_model` (also on a crash)"""
+    evaluate: Optional[str] = None
+    """instead of training, evaluate a trained run's forward policy for --num-eval-episodes episodes: a run
+    directory (its newest checkpoint, else its --save-model file), a checkpoint or a model file"""
     checkpoint_frequency: int = 50_000
     """write a resumable checkpoint to runs/<run-name>/ every this many env steps, at the end and when a signal
     stops the run (0: never); the same command with the same --run-name resumes"""
@@ -294,6 +297,11 @@ class CLearningAgent:
                     tp.lerp_(p, args.critic_target_tau)
         self.num_updates += 1
         return losses
+
+    def load_weights(self, weights: dict) -> None:
+        """The networks of state_dict(): a saved model, or a checkpoint's agent."""
+        for name in ("actor", "critic", "critic_target"):
+            getattr(self, name).load_state_dict(weights[name])
 
     def state_dict(self):
         return {
@@ -1120,8 +1128,31 @@ def check_args(args: Args) -> list:
     return errors
 
 
+def evaluate_trained(args: Args) -> dict:
+    """--evaluate PATH: the trained run's forward policy on the evaluation env.  From a checkpoint the
+    evaluation env goes on where the run's evaluations were, so the run's last evaluation repeats exactly."""
+    trained = run_bookkeeping.load_trained(args.evaluate)
+    run_args = Args(**trained["args"])  # the trained run's sizes and env
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    if args.capture_video:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+    render_mode = "rgb_array" if args.capture_video else None
+    task = envs_reset_free.get_task(run_args.env_id)
+    goal_dim = task.observation_dim if run_args.goal_space == "state" else task.goal_dim
+    agent = CLearningAgent(task.observation_dim + goal_dim, task.action_dim, run_args, device)
+    agent.load_weights(trained["agents"]["forward"])
+    init_obs, _, _ = target_pairs(task, run_args.num_curriculum_goals, run_args.seed)
+    view = goal_space_view(task, run_args.goal_space, init_obs[0])  # the classifier's view, as in training
+    eval_env = envs_reset_free.make_eval_env(run_args.env_id, seed=run_args.seed + 10_000, render_mode=render_mode)
+    if trained["eval_env"] is not None:  # where the run's own evaluations were
+        eval_env.set_state(trained["eval_env"])
+    success, ret, distance, frames = evaluate(agent, eval_env, args.num_eval_episodes, args.capture_video, view)
+    metrics = {"success_rate": success, "return": ret, "normalized_distance": distance}
+    return run_bookkeeping.report_evaluation(trained, metrics, frames)
+
+
 def main(argv=None):
-    return run_bookkeeping.main(Args, train, check_args, argv)
+    return run_bookkeeping.main(Args, train, check_args, argv, evaluate_trained)
 
 
 if __name__ == "__main__":

@@ -57,6 +57,7 @@ RESUMABLE_CHANGES = {
     "save_model",
     "checkpoint_frequency",
     "log_frequency",
+    "evaluate",
 }
 PROGRESS_SECONDS = 30.0  # a progress line at least this often, whatever --log-frequency says
 MAX_NAME = 200  # characters of a run or experiment name (file names end at 255)
@@ -1002,12 +1003,42 @@ def check_args(args, bytes_per_transition: Callable) -> list:
 # =============================================================================================
 # The entry point
 # =============================================================================================
-def main(args_class, train: Callable, check_script_args: Callable, argv=None):
-    """Parse the flags, refuse bad ones with one line each (exit 2), train, and exit with 3 on
-    divergence, 1 on a run that cannot go on, 128 + the signal number when a signal stopped it."""
+def report_evaluation(trained: dict, metrics: dict, frames) -> dict:
+    """The one line --evaluate prints (and the video of its first episode, with --capture-video)."""
+    name = os.path.basename(os.path.dirname(os.path.abspath(trained["source"])))
+    if frames:
+        import imageio
+
+        os.makedirs(f"videos/{name}", exist_ok=True)
+        path = f"videos/{name}/evaluate_{os.path.basename(trained['source'])}.mp4"
+        imageio.mimsave(path, frames, fps=25)
+        print(f"video of the first episode: {path}", flush=True)
+    at = f" (step {trained['step']})" if trained["step"] is not None else ""
+    shown = " | ".join(f"{k.replace('_', ' ')} {v:.3f}" for k, v in metrics.items())
+    print(f"[evaluate] {trained['source']}{at} | {trained['args']['env_id']} | {shown}", flush=True)
+    return dict(metrics, source=trained["source"], step=trained["step"])
+
+
+def main(args_class, train: Callable, check_script_args: Callable, argv=None, evaluate_trained=None):
+    """Parse the flags, refuse bad ones with one line each (exit 2), train (or evaluate, with
+    --evaluate), and exit with 3 on divergence, 1 on a run that cannot go on, 128 + the signal
+    number when a signal stopped it."""
     import tyro
 
     args = tyro.cli(args_class, args=parse_step_counts(sys.argv[1:] if argv is None else list(argv), args_class))
+    if getattr(args, "evaluate", None) is not None and evaluate_trained is not None:
+        if not 0 < args.num_eval_episodes <= UPPER_BOUNDS["num_eval_episodes"]:
+            print(
+                f"error: --num-eval-episodes must be in [1, {UPPER_BOUNDS['num_eval_episodes']}], "
+                f"got {args.num_eval_episodes}",
+                file=sys.stderr,
+            )
+            sys.exit(2)
+        try:
+            return evaluate_trained(args)
+        except RunError as err:
+            print(f"error: {err}", file=sys.stderr)
+            sys.exit(1)
     try:
         envs_reset_free.get_task(args.env_id)
     except ValueError as err:

@@ -297,3 +297,39 @@ def test_a_signal_started_ignored_stays_ignored():
         stop.restore()
     finally:
         signal.signal(signal.SIGHUP, previous)
+
+
+# ---------------------------------------------------------------------------------------------
+# using a trained agent
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("module", [ibc_sac_continuous, ibc_c_learning])
+def test_evaluate_repeats_the_runs_last_evaluation_and_reads_the_saved_model(tmp_path, monkeypatch, capsys, module):
+    monkeypatch.chdir(tmp_path)
+    kw = {"curriculum": True} if module is ibc_c_learning else {}
+    train("done", 300, module=module, save_model=True, **kw)
+    with open("runs/done/eval.csv") as f:
+        last = f.read().splitlines()[-1].split(",")
+    result = module.main(["--evaluate", "runs/done", "--num-eval-episodes", "2"])
+    assert result["source"].endswith("checkpoint_000000000300.pt") and result["step"] == 300
+    assert result["success_rate"] == pytest.approx(float(last[2])) and result["return"] == pytest.approx(float(last[3]))
+    assert "[evaluate] runs/done/checkpoint_000000000300.pt (step 300)" in capsys.readouterr().out
+    model = f"runs/done/{module.__name__}.cleanrl_model"
+    result = module.main(["--evaluate", model, "--num-eval-episodes", "2"])
+    assert result["source"] == model and 0.0 <= result["success_rate"] <= 1.0
+    code, errors, _ = main_error(module, ["--evaluate", "runs/nothing-here"], capsys)
+    assert code == 1 and errors == [
+        "error: --evaluate runs/nothing-here: no such run directory, checkpoint or model file"
+    ]
+
+
+def test_the_readme_snippet_loads_the_actor_and_acts(tmp_path, monkeypatch):
+    """The Python example of the README, run on a tiny trained model."""
+    monkeypatch.chdir(tmp_path)
+    train("snippet", 200, save_model=True)
+    readme = open(os.path.join(ROOT, "README.md")).read()
+    snippet = readme.split("<!-- load-a-trained-agent -->")[1].split("```python\n")[1].split("```")[0]
+    snippet = snippet.replace("runs/NAME/", "runs/snippet/")
+    namespace = {}
+    exec(compile(snippet, "README.md", "exec"), namespace)
+    action = namespace["action"]
+    assert action.shape == (2,) and abs(action).max() <= 1.0
