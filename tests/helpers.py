@@ -31,6 +31,22 @@ TINY = [
     "200",
 ]
 
+# the same tiny sizes as keyword arguments of Args, for in-process train() calls
+TINY_KW = dict(
+    critic_hidden_dim=32,
+    actor_hidden_dim=32,
+    batch_size=32,
+    curriculum_pool_size=20,
+    num_curriculum_goals=5,
+    curriculum_update_frequency=2,
+    eval_frequency=200,
+    num_eval_episodes=2,
+    learning_starts=100,
+    random_steps=50,
+    log_frequency=100,
+    torch_deterministic=True,
+)
+
 
 CURRICULUM_SIZE_FLAGS = ("--curriculum-pool-size", "--num-curriculum-goals", "--curriculum-update-frequency")
 

@@ -12,26 +12,12 @@ import time
 import numpy as np
 import pytest
 import torch
-from helpers import ROOT, TINY, read_attempts, read_events, read_scalars
+from helpers import ROOT, TINY, TINY_KW, read_attempts, read_events, read_scalars
 
 import ibc_c_learning
 import ibc_sac_continuous
 import run_bookkeeping
 
-TINY_KW = dict(
-    critic_hidden_dim=32,
-    actor_hidden_dim=32,
-    batch_size=32,
-    curriculum_pool_size=20,
-    num_curriculum_goals=5,
-    curriculum_update_frequency=2,
-    eval_frequency=200,
-    num_eval_episodes=2,
-    learning_starts=100,
-    random_steps=50,
-    log_frequency=100,
-    torch_deterministic=True,
-)
 TOTAL = 400
 TIMING_TAGS = {"charts/SPS", "curriculum/update_seconds"}
 

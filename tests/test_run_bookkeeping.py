@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 
+import helpers
 import pytest
 from helpers import ROOT, TINY, read_scalars
 
@@ -14,20 +15,7 @@ import ibc_c_learning
 import ibc_sac_continuous
 import run_bookkeeping
 
-TINY_KW = dict(
-    critic_hidden_dim=32,
-    actor_hidden_dim=32,
-    batch_size=32,
-    curriculum_pool_size=20,
-    num_curriculum_goals=5,
-    curriculum_update_frequency=2,
-    eval_frequency=100,
-    num_eval_episodes=2,
-    learning_starts=100,
-    random_steps=50,
-    log_frequency=100,
-    env_id="PointUMaze",
-)
+TINY_KW = helpers.TINY_KW | dict(eval_frequency=100, env_id="PointUMaze")
 TIMING_TAGS = {"charts/SPS", "curriculum/update_seconds"}
 
 
