@@ -105,6 +105,10 @@ class Task:
     # U(-x, x) jitter added to every target goal, drawn from the run's seed (PointUMaze's
     # waypoints), so that seeds differ in T* as the paper's seed bands assume.
     target_goal_jitter: float = 0.0
+    # T*'s K target goals are K i.i.d. draws from the target list, per seed (the maze's 50 of its 30
+    # waypoints, as the released code draws them); False: the list cycled to K (the EARL tasks,
+    # whose short lists -- start and goals -- the released code cycles)
+    draw_target_goals: bool = False
     # the training env's own forward goals (the goals of the variants without the curriculum) are
     # the target goals rather than the evaluation goals: the 30 waypoints along the U, the 5
     # Tabletop states (the start and the 4 pads), the door's open and closed handle positions
@@ -190,6 +194,14 @@ class Task:
             rng = np.random.default_rng([seed, 0x7A46])  # a stream of its own, fixed by the seed
             goals = goals + rng.uniform(-self.target_goal_jitter, self.target_goal_jitter, size=goals.shape)
         return goals
+
+    def target_goal_sample(self, k: int, seed: int) -> np.ndarray:
+        """The K target goals of T*: K i.i.d. draws from the run's target list where
+        ``draw_target_goals``, else the list cycled to K."""
+        goals = self.target_goal_set(seed)
+        if self.draw_target_goals:
+            return goals[np.random.default_rng([seed, 0x7A47]).integers(len(goals), size=k)]  # a stream of its own
+        return goals[np.arange(k) % len(goals)]
 
     def noisy_goal(self, goal, mode: str, rng: np.random.Generator) -> np.ndarray:
         """Curriculum goal noise N(0, sigma^2) then clipping, applied to every sampled curriculum goal."""
@@ -1355,6 +1367,7 @@ TASKS = {
         cpu_total_timesteps=100_000,
         target_goals=tuple(map(tuple, _UMAZE_WAYPOINTS)),
         target_goal_jitter=0.1,
+        draw_target_goals=True,
         train_on_target_goals=True,
         redraw_targets_each_update=False,
         init_target_noise=0.1,

@@ -595,11 +595,12 @@ class BidirectionalCurriculum:
         )
         self.forward_goals = task.phi_f_of(states[chosen, t_star])  # phi_f(s_t*) of the matched trajectory
         self.auxiliary_goals = task.phi_a_of(states[chosen, 0])  # phi_a(s_0): where that attempt started
+        forward_distances = task.goal_distance(self.forward_goals, self.target_goals) / self.max_goal_distance
         return {
             "cost": cost,
-            "forward_distance": float(
-                np.mean(task.goal_distance(self.forward_goals, self.target_goals)) / self.max_goal_distance
-            ),
+            "forward_distance": float(np.mean(forward_distances)),
+            "forward_distance_p90": float(np.percentile(forward_distances, 90)),  # the far targets, which a mean hides
+            "forward_distance_max": float(np.max(forward_distances)),
             "auxiliary_distance": float(
                 np.mean(task.goal_distance(self.auxiliary_goals, task.phi_a_of(self.target_inits)))
                 / self.max_goal_distance
@@ -615,12 +616,11 @@ class BidirectionalCurriculum:
 
 def target_pairs(task, k, seed):
     """T* = (rho_0,tar, rho_tar) before its noise: K initial observations drawn from rho_0 and K
-    target goals (K samples of the evaluation goals, fixed for the run, or the task's target list
-    repeated to K), and the largest rho_0-to-target distance, which normalises goal distances."""
+    target goals (K samples of the evaluation goals, fixed for the run, or K from the task's target
+    list, as the task table says), and the largest rho_0-to-target distance, which normalises goal
+    distances."""
     init_obs, eval_goals = envs_reset_free.sample_initial_observations(task.env_id, k, seed=seed + 30_000)
-    target_goals = (
-        eval_goals if task.target_goals is None else task.target_goal_set(seed)[np.arange(k) % len(task.target_goals)]
-    )
+    target_goals = eval_goals if task.target_goals is None else task.target_goal_sample(k, seed)
     max_goal_distance = float(task.goal_distance(task.phi_f_of(init_obs)[:, None], target_goals[None]).max())
     return init_obs, target_goals, max_goal_distance
 

@@ -839,3 +839,22 @@ def test_gymnasium_registration_is_idempotent():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False)
     assert out.returncode == 0, out.stderr[-2000:]
+
+
+def test_the_maze_draws_its_targets_iid_per_seed_and_the_earl_tasks_cycle_theirs():
+    """T*'s 50 maze targets are i.i.d. draws from the 30 waypoints (different per seed, some
+    waypoints twice or more, some never), as the released code draws them; the door's and
+    Tabletop's short lists (start and goals) are cycled to K."""
+    maze = envs_reset_free.TASKS["PointUMaze"]
+    draws = [maze.target_goal_sample(50, seed) for seed in (1, 2)]
+    waypoints = maze.target_goal_set(1)
+    index = np.argmin(np.linalg.norm(draws[0][:, None] - waypoints[None], axis=-1), axis=1)
+    counts = np.bincount(index, minlength=30)
+    assert counts.max() >= 3 and (counts == 0).any()  # cycling would give every waypoint once or twice
+    assert np.isin(draws[0], waypoints).all(axis=1).all()
+    assert not np.array_equal(draws[0], draws[1])
+    np.testing.assert_array_equal(draws[0], maze.target_goal_sample(50, 1))  # fixed by the seed
+    for env_id in ("SawyerDoor", "TabletopManipulation"):
+        task = envs_reset_free.TASKS[env_id]
+        targets = task.target_goal_set(1)
+        np.testing.assert_array_equal(task.target_goal_sample(50, 1), targets[np.arange(50) % len(targets)])

@@ -338,7 +338,7 @@ def make_curriculum(task_id="PointUMaze", k=5, seed=0):
     args = ibc_sac_continuous.Args(env_id=task_id, num_curriculum_goals=k)
     obs, goals = envs_reset_free.sample_initial_observations(task_id, k, seed=seed)
     rng = np.random.default_rng(seed)
-    tg = task.target_goal_set(seed)[np.arange(k) % len(task.target_goals)] if task.target_goals else goals
+    tg = task.target_goal_sample(k, seed) if task.target_goals else goals
     cur = ibc_sac_continuous.BidirectionalCurriculum(task, args, obs, tg, 10.0, rng)
     return task, cur
 
