@@ -122,7 +122,8 @@ def test_no_good_checkpoint_is_one_error_line_and_the_logs_stay_as_they_were(tmp
         open(path, "wb").write(b"\0" * 100)
     before = {f: open(f"runs/bad/{f}").read() for f in ("eval.csv", "attempts.csv")}
     args = ["--run-name", "bad", "--total-timesteps", "300", "--checkpoint-frequency", "100"] + [
-        f"--{k.replace('_', '-')}={v}" for k, v in TINY_KW.items()
+        f"--{k.replace('_', '-')}={v}" if not isinstance(v, bool) else f"--{'' if v else 'no-'}{k.replace('_', '-')}"
+        for k, v in TINY_KW.items()
     ]
     code, errors, err = main_error(ibc_sac_continuous, args, capsys)
     assert code == 1 and len(errors) == 1 and "no checkpoint of runs/bad verifies" in errors[0], err
