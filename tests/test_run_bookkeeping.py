@@ -193,12 +193,14 @@ def test_a_resume_at_a_logging_step_keeps_that_steps_tensorboard_points(tmp_path
 # signals
 # ---------------------------------------------------------------------------------------------
 def test_stop_signals_cover_a_closed_terminal_and_a_second_ctrl_c_stops_at_once():
+    inherited = signal.signal(signal.SIGHUP, signal.SIG_DFL)  # as in a terminal (under nohup it starts ignored)
     stop = run_bookkeeping.StopSignals()
     try:
         os.kill(os.getpid(), signal.SIGHUP)
         assert stop.received == signal.SIGHUP
     finally:
         stop.restore()
+        signal.signal(signal.SIGHUP, inherited)
     stop = run_bookkeeping.StopSignals()
     try:
         os.kill(os.getpid(), signal.SIGINT)
