@@ -681,28 +681,6 @@ def make_value_fn(agent: SACAgent, task, num_samples, gamma, chunk=512):
     return value_fn
 
 
-def goals_image(task, curriculum, size=256):
-    """Curriculum figure without matplotlib: forward goals red, auxiliary goals blue, T* goals
-    green and rho_0,tar black, in the task's 2-D projections.  HWC uint8."""
-    fd, ad = list(task.plot_dims_f), list(task.plot_dims_a)
-    groups = [
-        (curriculum.target_goals[:, fd], (0, 160, 0)),
-        (task.phi_a_of(curriculum.target_inits)[:, ad], (0, 0, 0)),
-        (curriculum.forward_goals[:, fd], (220, 0, 0)),
-        (curriculum.auxiliary_goals[:, ad], (0, 0, 220)),
-    ]
-    pts = np.concatenate([g for g, _ in groups])
-    lo, hi = pts.min(0), pts.max(0)
-    span = np.maximum(hi - lo, 1e-6).max() * 1.1
-    centre = (lo + hi) / 2
-    img = np.full((size, size, 3), 255, np.uint8)
-    for p, colour in groups:
-        uv = ((p - centre) / span + 0.5) * (size - 1)
-        for u, v in uv.astype(int):
-            img[max(0, size - 1 - v - 2) : size - v + 1, max(0, u - 2) : u + 3] = colour
-    return img
-
-
 def next_mode(mode: str, succeeded: bool, use_auxiliary: bool, always_auxiliary: bool) -> str:
     """The switching rule of Algorithm 1 (conditional activation, Section 4.1):
     after the auxiliary agent, always the forward agent; after a successful forward attempt, the
@@ -897,7 +875,7 @@ def train(args: Args, env=None, eval_env=None):
                     # Algorithm 1, lines 12-14: update T-hat by solving Eq. (hgg) once every N forward attempts
                     if args.curriculum and mode == "forward" and n_forward % args.curriculum_update_frequency == 0:
                         curriculum_stats = goal_source.update(pool, value_fn)
-                        run.curriculum(global_step, curriculum_stats, goals_image(task, goal_source))
+                        run.curriculum(global_step, curriculum_stats, goal_source)
                     # Algorithm 1, lines 15-17: the switching rule; then line 4: the next curriculum goal
                     mode = next_mode(mode, succeeded, "auxiliary" in agents, args.always_auxiliary)
                     goal = draw_goal(task, goal_source, mode, obs, args.goal_draws, env.sample_task_goal)

@@ -231,8 +231,9 @@ class Run:
     def evaluation(self, step, metrics: dict, frames):
         self.log.evaluation(step, metrics, frames)
 
-    def curriculum(self, step, stats: dict, image):
-        self.log.curriculum(step, stats, image)
+    def curriculum(self, step, stats: dict, curriculum):
+        """One curriculum update: its statistics and the picture of ``curriculum``'s goals."""
+        self.log.curriculum(step, stats, curriculum)
 
     # ---- checkpoints ------------------------------------------------------------------------
     def save_checkpoint(self, step: int) -> str:
@@ -441,10 +442,12 @@ class RunLog:
             flush=True,
         )
 
-    def curriculum(self, step, stats: dict, image):
+    def curriculum(self, step, stats: dict, curriculum):
         for key, value in stats.items():
             self.writer.add_scalar(f"curriculum/{key}", value, step)
-        self.writer.add_image("curriculum/goals", image, step, dataformats="HWC")
+        self.writer.add_image(
+            "curriculum/goals", curriculum_picture(curriculum.task, curriculum), step, dataformats="HWC"
+        )
 
     def progress(self, step, losses: dict, terminal_only=False):
         """The progress line; with ``terminal_only`` (the 30-second lines between two log steps)
@@ -1071,3 +1074,28 @@ def main(args_class, train: Callable, check_script_args: Callable, argv=None, ev
     if run["stopped_by"]:
         sys.exit(128 + run["stopped_by"])
     return run
+
+
+# =============================================================================================
+# The curriculum picture
+# =============================================================================================
+def curriculum_picture(task, curriculum, size=256):
+    """Curriculum figure without matplotlib: forward goals red, auxiliary goals blue, T* goals
+    green and rho_0,tar black, in the task's 2-D projections.  HWC uint8."""
+    fd, ad = list(task.plot_dims_f), list(task.plot_dims_a)
+    groups = [
+        (curriculum.target_goals[:, fd], (0, 160, 0)),
+        (task.phi_a_of(curriculum.target_inits)[:, ad], (0, 0, 0)),
+        (curriculum.forward_goals[:, fd], (220, 0, 0)),
+        (curriculum.auxiliary_goals[:, ad], (0, 0, 220)),
+    ]
+    pts = np.concatenate([g for g, _ in groups])
+    lo, hi = pts.min(0), pts.max(0)
+    span = np.maximum(hi - lo, 1e-6).max() * 1.1
+    centre = (lo + hi) / 2
+    img = np.full((size, size, 3), 255, np.uint8)
+    for p, colour in groups:
+        uv = ((p - centre) / span + 0.5) * (size - 1)
+        for u, v in uv.astype(int):
+            img[max(0, size - 1 - v - 2) : size - v + 1, max(0, u - 2) : u + 3] = colour
+    return img

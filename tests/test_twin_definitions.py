@@ -21,7 +21,6 @@ TWINS = [
     "target_pairs",
     "TaskGoals",
     "draw_goal",
-    "goals_image",
     "next_mode",
     "mlp",
     "EnsembleLinear",
