@@ -74,6 +74,35 @@ RENDER_SIZE = 480
 # The task table
 # =============================================================================================
 @dataclass(frozen=True)
+class Shape:
+    """One piece of a task's geometry in a curriculum panel, in the panel's goal units."""
+
+    kind: str  # "polygon": a closed outline (filled where ``fill``); "line": an open polyline; "point": a marker
+    points: tuple  # ((x, y), ...)
+    label: str = ""  # the legend entry ("": none)
+    colour: str = "0.5"  # a matplotlib colour
+    fill: bool = False
+    linestyle: str = "-"
+
+
+@dataclass(frozen=True)
+class CurriculumPanel:
+    """One panel of the curriculum picture: a fixed 2-D window onto the goal space that covers
+    where the goals can be (so that pictures of one run compare at a glance), its axis labels,
+    the two goal dims it shows of the forward goals (with rho_tar) and of the auxiliary goals
+    (with phi_a(rho_0,tar)), and the task's geometry in that plane."""
+
+    title: str
+    xlim: tuple  # (low, high) of the horizontal axis, in goal units
+    ylim: tuple
+    xlabel: str
+    ylabel: str
+    forward_dims: Optional[tuple] = None  # goal dims of the forward goals and rho_tar here (None: not drawn)
+    auxiliary_dims: Optional[tuple] = None  # ... of the auxiliary goals and phi_a(rho_0,tar)
+    shapes: tuple = ()  # Shapes, drawn below the goals
+
+
+@dataclass(frozen=True)
 class Task:
     """Every per-environment fact the IBC scripts use.  One frozen instance per env id."""
 
@@ -102,6 +131,9 @@ class Task:
     goal_clip_f: tuple  # (low, high) per goal dim for forward goals (+-inf = unclipped)
     goal_clip_a: tuple  # (low, high) per goal dim for auxiliary goals
     pool_min_displacement: float  # a forward attempt enters the trajectory pool if phi_f or phi_a moved more
+    # the curriculum picture (run_bookkeeping.curriculum_picture and reproduce's curriculum figure):
+    # one CurriculumPanel per panel, side by side
+    curriculum_panels: tuple
     # U(-x, x) jitter added to every target goal, drawn from the run's seed (PointUMaze's
     # waypoints), so that seeds differ in T* as the paper's seed bands assume.
     target_goal_jitter: float = 0.0
@@ -117,8 +149,6 @@ class Task:
     # whole states, e.g. C-learning's --goal-space state), given a reference observation from
     # rho_0; None: the reference with its phi_f dims set to g
     goal_state_fn: Optional[Callable] = field(default=None, compare=False, repr=False)
-    plot_dims_f: tuple = (0, 1)  # 2-D projection of forward goals for the curriculum figure
-    plot_dims_a: tuple = (0, 1)  # ... of auxiliary goals
     description: str = ""
     in_paper: bool = True  # one of the paper's six tasks (SawyerDoorVel is an observation variant)
     _phi_f_idx: np.ndarray = field(init=False, repr=False, compare=False)
@@ -1278,6 +1308,169 @@ def _door_goal_state(g, s):
     return s
 
 
+# ---- the curriculum picture's panels: fixed windows onto the goal space and the geometry in them
+def _rect(x0, x1, y0, y1, **style) -> Shape:
+    return Shape("polygon", ((x0, y0), (x1, y0), (x1, y1), (x0, y1)), **style)
+
+
+def _box(centre, half, dims, **style) -> Shape:
+    """The axis-aligned box centre +- half, projected onto goal dims ``dims``."""
+    (a, b), (ha, hb) = (centre[d] for d in dims), (half[d] for d in dims)
+    return _rect(a - ha, a + ha, b - hb, b + hb, **style)
+
+
+# Fetch, in world metres: the table top (the ergodic Push / Pick&Place model's table, and the
+# standard Reach model's), the block's box (its slide range: _FETCH_BLOCK_CENTRE + 2.5 cm, +-0.15 m;
+# see ErgodicFetchEnv) and rho_tar = the evaluation goals: +-0.15 m around the mujoco-py initial
+# gripper position in x and y, at the block's resting height or, for Pick&Place, up to 0.45 m
+# above it; for Reach +-0.15 m around the initial gripper position in x, y and z
+_FETCH_TABLE_TOP = 0.4
+_FETCH_TABLE = {
+    "push": (1.05, 1.65, 0.40, 1.10),
+    "pick_and_place": (1.05, 1.65, 0.40, 1.10),
+    "reach": (1.05, 1.55, 0.40, 1.10),
+}
+_FETCH_BLOCK_Z = 0.4245  # the block's centre at rest on the table (gymnasium-robotics' height_offset)
+_FETCH_REACH_GRIPPER = (1.34183525, 0.74910104, 0.53472381)  # Reach's initial gripper position
+_FETCH_GOAL_RANGE = 0.15
+_FETCH_TOP = dict(xlim=(1.0, 1.7), ylim=(0.35, 1.15), xlabel="x (m)", ylabel="y (m)")
+_FETCH_SIDE = dict(xlim=(1.0, 1.7), ylim=(0.3, 1.05), xlabel="x (m)", ylabel="z (m)")
+
+
+def _fetch_panels(kind: str) -> tuple:
+    """Push: one top view (the block and its goals stay on the table).  Pick&Place and Reach: a
+    top view and a side view, as half their goals (all of Reach's) are in the air.  Forward
+    (block, or Reach's gripper) and auxiliary (gripper) goals share the world frame: one panel
+    shows both."""
+    x0, x1, y0, y1 = _FETCH_TABLE[kind]
+    table_top = _rect(x0, x1, y0, y1, label="table", colour="#e8dcc8", fill=True)
+    table_side = _rect(x0, x1, 0.0, _FETCH_TABLE_TOP, label="table", colour="#e8dcc8", fill=True)
+    r = _FETCH_GOAL_RANGE
+    if kind == "reach":
+        centre, half = _FETCH_REACH_GRIPPER, (r, r, r)
+        what = "gripper (forward and auxiliary goals)"
+        extra_top, extra_side = (), ()
+    else:
+        cx, cy = _FETCH_BLOCK_CENTRE[kind]
+        z_high = _FETCH_BLOCK_Z + (0.45 if kind == "pick_and_place" else 0.0)
+        centre, half = (cx, cy, (_FETCH_BLOCK_Z + z_high) / 2), (r, r, (z_high - _FETCH_BLOCK_Z) / 2)
+        block = dict(label="block's box", colour="0.35", linestyle=":")
+        # z: from resting on the table to the slide's top, 1.025
+        z_box = (_FETCH_BLOCK_Z, 1.025)
+        box_centre, box_half = (cx + 0.025, cy + 0.025, sum(z_box) / 2), (r, r, (z_box[1] - z_box[0]) / 2)
+        extra_top = (_box(box_centre, box_half, (0, 1), **block),)
+        extra_side = (_box(box_centre, box_half, (0, 2), **block),)
+        what = "block (forward goals), gripper (auxiliary)"
+    goal_box = dict(label=r"$\rho_{tar}$ box (evaluation goals)", colour="tab:green", linestyle="--")
+    top = CurriculumPanel(
+        title=f"top view: {what}",
+        forward_dims=(0, 1),
+        auxiliary_dims=(0, 1),
+        shapes=(table_top,) + extra_top + (_box(centre, half, (0, 1), **goal_box),),
+        **_FETCH_TOP,
+    )
+    if kind == "push":
+        return (top,)
+    side = CurriculumPanel(
+        title="side view",
+        forward_dims=(0, 2),
+        auxiliary_dims=(0, 2),
+        shapes=(table_side,) + extra_side + (_box(centre, half, (0, 2), **goal_box),),
+        **_FETCH_SIDE,
+    )
+    return top, side
+
+
+def _maze_panels() -> tuple:
+    """Point-U-Maze: one panel, the maze from above; forward and auxiliary goals are both the
+    point's (x, y).  The walls are the maze layout's blocks (_UMAZE), 4 x 4 each."""
+    h = _MAZE_SCALE / 2
+    walls = tuple(
+        _rect(x - h, x + h, y - h, y + h, label="wall" if k == 0 else "", colour="0.6", fill=True)
+        for k, (x, y) in enumerate(_maze_cells("B"))
+    )
+    return (
+        CurriculumPanel(
+            title="the U maze: point (x, y)",
+            xlim=(-3.0, 11.0),
+            ylim=(-3.0, 11.0),
+            xlabel="x",
+            ylabel="y",
+            forward_dims=(0, 1),
+            auxiliary_dims=(0, 1),
+            shapes=walls,
+        ),
+    )
+
+
+def _tabletop_panels() -> tuple:
+    """Tabletop: a forward goal is (hand, mug), an auxiliary goal the hand alone.  Two panels of
+    the table from above: the mug part of the forward goals, and the hand (the hand part of the
+    forward goals with the auxiliary goals)."""
+    lim = _TABLETOP_LIMIT
+    colours = ("tab:red", "tab:green", "tab:blue", "0.45")  # the pads' colours in the rendered scene
+    pads = tuple(
+        _rect(x - 0.25, x + 0.25, y - 0.25, y + 0.25, label="goal pads" if k == 0 else "", colour=c, fill=True)
+        for k, ((x, y), c) in enumerate(zip(_TABLETOP_MUG_GOALS, colours))
+    )
+    reach = _rect(-lim, lim, -lim, lim, label="reachable (hand and mug clipped to +-2.8)", colour="0.3", linestyle="--")
+    start = Shape("point", (tuple(_TABLETOP_INIT[2:]),), label="mug's start", colour="0.2")
+    common = dict(xlim=(-3.1, 3.1), ylim=(-3.1, 3.1), xlabel="x", ylabel="y", shapes=(reach,) + pads + (start,))
+    return (
+        CurriculumPanel(title="mug: forward goals' mug (x, y)", forward_dims=(2, 3), **common),
+        CurriculumPanel(
+            title="hand: forward goals' hand, auxiliary goals", forward_dims=(0, 1), auxiliary_dims=(0, 1), **common
+        ),
+    )
+
+
+# Sawyer door: the door turns about a vertical hinge at _DOOR_HINGE (world x, y); the handle moves
+# on the circle through its closed position, the hinge's range [-1.4, 0] rad (EarlSawyerDoorEnv)
+_DOOR_HINGE = np.array([-0.085, 0.85])
+_DOOR_HINGE_RANGE = (-1.4, 0.0)
+_DOOR_HAND_BOX = ((-0.5, 0.5), (0.4, 1.0))  # metaworld's hand limits in x and y
+
+
+def _door_handle_xy(angle) -> np.ndarray:
+    """The handle's (x, y) at hinge angle ``angle`` (0: closed)."""
+    offset = _DOOR_GOAL_HANDLE[:2] - _DOOR_HINGE
+    a = math.atan2(offset[1], offset[0]) + np.asarray(angle, dtype=np.float64)
+    return _DOOR_HINGE + np.linalg.norm(offset) * np.stack([np.cos(a), np.sin(a)], axis=-1)
+
+
+def _door_panels() -> tuple:
+    """Sawyer door: one panel from above.  The forward goal is the handle's position (not the
+    door's angle), the auxiliary goal the end effector's, both in world metres: the top view
+    shows the handle's arc about the hinge (the handle's height is fixed)."""
+    arc = tuple(map(tuple, _door_handle_xy(np.linspace(*_DOOR_HINGE_RANGE, 41))))
+    hinge = tuple(_DOOR_HINGE)
+    (hx0, hx1), (hy0, hy1) = _DOOR_HAND_BOX
+    return (
+        CurriculumPanel(
+            title="top view: handle (forward goals), hand (auxiliary)",
+            xlim=(-0.55, 0.55),
+            ylim=(0.3, 1.05),
+            xlabel="x (m)",
+            ylabel="y (m)",
+            forward_dims=(0, 1),
+            auxiliary_dims=(0, 1),
+            shapes=(
+                _rect(hx0, hx1, hy0, hy1, label="hand's reach", colour="0.5", linestyle=":"),
+                Shape("line", arc, label="handle's arc (hinge range)", colour="tab:orange", linestyle="--"),
+                Shape("line", (hinge, tuple(_DOOR_GOAL_HANDLE[:2])), label="door, closed", colour="saddlebrown"),
+                Shape(
+                    "line",
+                    (hinge, tuple(_door_handle_xy(-np.pi / 3))),
+                    label="door at the start",
+                    colour="saddlebrown",
+                    linestyle=":",
+                ),
+                Shape("point", (hinge,), label="hinge", colour="black"),
+            ),
+        ),
+    )
+
+
 # FetchPush's block box in x and y (the block's start +-0.15 m); Pick&Place borrows it, see there
 _PUSH_BOX = {0: (1.19786948, 1.49786948), 1: (0.59894948, 0.89894948)}
 # rho_0,tar: the gripper above the table (z >= 0.42), the block inside Push's box
@@ -1313,6 +1506,7 @@ TASKS = {
         **_fetch_block_common,
         init_target_clip=_clip(25, _FETCH_INIT_CLIP | {5: (0.42, 0.43)}),
         goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 0.43)}),
+        curriculum_panels=_fetch_panels("push"),
         description="push the block to a goal on the table; the block lives in a +-0.15 m box",
     ),
     "FetchPickAndPlace": Task(
@@ -1323,6 +1517,7 @@ TASKS = {
         # Push's x/y box, not Pick&Place's own: this block starts 6 mm further in x
         # (_FETCH_BLOCK_CENTRE), but the paper's Pick&Place curves were made with Push's box
         goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 1.0)}),
+        curriculum_panels=_fetch_panels("pick_and_place"),
         description="move the block to a goal on the table or in the air (half the goals)",
     ),
     "FetchReach": Task(
@@ -1349,6 +1544,7 @@ TASKS = {
         goal_clip_a=_clip(3, {2: (0.42, 1.0)}),
         pool_min_displacement=0.01,
         goal_state_fn=_fetch_reach_goal_state,
+        curriculum_panels=_fetch_panels("reach"),
         description="move the gripper to a goal; phi_f = phi_a = gripper position",
     ),
     "PointUMaze": Task(
@@ -1378,6 +1574,7 @@ TASKS = {
         goal_clip_a=_clip(2),
         pool_min_displacement=0.1,
         goal_state_fn=_maze_goal_state,
+        curriculum_panels=_maze_panels(),
         description="walk the point from (0, 0) around the U to (0, 8)",
     ),
     "TabletopManipulation": Task(
@@ -1414,9 +1611,8 @@ TASKS = {
             4, {d: (-_TABLETOP_LIMIT, _TABLETOP_LIMIT) for d in range(2)} | {2: (0.0, 0.0), 3: (0.0, 0.0)}
         ),
         pool_min_displacement=0.01,
-        plot_dims_f=(2, 3),
-        plot_dims_a=(0, 1),
         goal_state_fn=_tabletop_goal_state,
+        curriculum_panels=_tabletop_panels(),
         description="carry the mug to one of four pads and bring the hand back to (0, 0)",
     ),
 }
@@ -1443,6 +1639,7 @@ _door_common = dict(
     goal_clip_a=_clip(3),
     pool_min_displacement=0.01,
     goal_state_fn=_door_goal_state,
+    curriculum_panels=_door_panels(),
 )
 TASKS["SawyerDoor"] = Task(
     env_id="SawyerDoor",

@@ -1,13 +1,10 @@
-# IBC, reward-free: the non-episodic loop and bidirectional curriculum of IBC (Kim, Cho & Kim,
-# ICML 2023, Section 5.3 "Towards Reward-free Operation") with C-learning agents (Eysenbach,
-# Salakhutdinov & Levine, ICLR 2021) in place of SAC.  The agents learn from future-state
-# classification and never see the environment reward; success thresholds are used only by the
-# switching rule and for reporting.  CleanRL-style single file, repeated from
-# ibc_sac_continuous.py on purpose: Args -> networks and the agent -> replay -> curriculum ->
-# evaluation -> train(), the loop of Algorithm 1, with plain C-learning, plain twin classifiers
-# and the plain value pass; then speed machinery (the fused twin classifiers and the pruned value
-# pass, faster forms of that plain code, tested equal to it and used by default; --bf16) and
-# the flag checks.  The bookkeeping (logs, signals, checkpoints) is in run_bookkeeping.py.
+# IBC, reward-free: the non-episodic loop and bidirectional curriculum of IBC (Kim, Cho & Kim, ICML 2023,
+# Section 5.3 "Towards Reward-free Operation") with C-learning agents (Eysenbach, Salakhutdinov & Levine,
+# ICLR 2021) in place of SAC: they learn from future-state classification and never see the environment
+# reward; success thresholds are used only by the switching rule and for reporting.  CleanRL-style single
+# file, repeating ibc_sac_continuous.py on purpose, in its order: Args -> networks and the agent -> replay
+# -> curriculum -> evaluation -> train(); then speed machinery and the flag checks (skip them on a first
+# read).  The bookkeeping (logs, signals, checkpoints) is in run_bookkeeping.py.
 #
 #   python ibc_c_learning.py --env-id FetchReach                 # the paper's variant (no curriculum)
 #   python ibc_c_learning.py --env-id FetchReach --curriculum    # with the bidirectional curriculum
@@ -36,33 +33,15 @@ from run_bookkeeping import Diverged, check_finite
 
 
 @dataclass
-class Args:
+class Args(run_bookkeeping.RunFlags):  # + the run's own flags: --run-name, --track, --capture-video, ...
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """the name of this experiment (part of the run name)"""
-    run_name: Optional[str] = None
-    """the run's directory under runs/ (default: env id, experiment, variant, seed, start time and process id)"""
     seed: int = 1
     """seed of the experiment (python, numpy, torch and the envs)"""
     torch_deterministic: bool = True
     """if toggled, `torch.backends.cudnn.deterministic=True`"""
     cuda: bool = True
     """if toggled, use CUDA when it is available"""
-    track: bool = False
-    """if toggled, also log to Weights and Biases (needs `pip install wandb`)"""
-    wandb_project_name: str = "ibc"
-    """the wandb project name"""
-    wandb_entity: Optional[str] = None
-    """the entity (team) of the wandb project"""
-    capture_video: bool = False
-    """if toggled, record the first (counted) episode of every evaluation to `videos/<run-name>/`"""
-    save_model: bool = False
-    """if toggled, save both agents to `runs/<run-name>/<exp-name>.cleanrl_model` (also on a crash)"""
-    evaluate: Optional[str] = None
-    """instead of training, evaluate a trained run's forward policy for --num-eval-episodes episodes: a run
-    directory (its newest checkpoint, else its --save-model file), a checkpoint or a model file"""
-    checkpoint_frequency: int = 50_000
-    """write a resumable checkpoint to runs/<run-name>/ every this many env steps, at the end and when a signal
-    stops the run (0: never); the same command with the same --run-name resumes"""
 
     # ---- environment and budget -------------------------------------------------------------
     env_id: Annotated[str, tyro.conf.arg(help=envs_reset_free.ENV_ID_HELP)] = "FetchPush"
@@ -72,8 +51,6 @@ class Args:
     """evaluate the forward policy every this many environment steps (and at step 0 and the end)"""
     num_eval_episodes: int = 20
     """episodes per evaluation"""
-    log_frequency: int = 1000
-    """print a progress line and log losses every this many environment steps"""
 
     # ---- C-learning (the defaults of its official code) --------------------------------------
     critic_hidden_dim: int = 256
@@ -148,9 +125,7 @@ class Args:
     """episodic C-learning: a true reset and an evaluation goal before every attempt"""
 
 
-# =============================================================================================
-# Networks: (256, 256) ReLU MLPs, Glorot-uniform init, as C-learning's official code
-# =============================================================================================
+# ==== Networks: (256, 256) ReLU MLPs, Glorot-uniform init, as C-learning's official code ==========
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # TF-Agents leaves log sigma unclamped; the clamp is our safety margin
 
 
@@ -260,28 +235,23 @@ class CLearningAgent:
             raise Diverged("actor output")
         return a
 
-    def critic_loss(self, batch):
+    def update(self, batch: dict, global_step: int) -> dict:
+        args = self.args
         x, a, x_next = (
             torch.as_tensor(batch[k], dtype=torch.float32, device=self.device) for k in ("x", "action", "x_next")
         )
+        # 1. classifier step
         with torch.no_grad():
             a_next, _ = self.actor.sample(x_next)  # a' ~ pi(. | s', g) from the current actor
             target_logits = self.critic_target(x_next, a_next)
         logits = self.critic(x, a)
-        loss, w = c_learning_critic_loss(logits, target_logits, batch["n_next"], self.args.gamma, self.args.w_clipping)
-        return loss, logits, w
-
-    def update(self, batch: dict, global_step: int) -> dict:
-        args = self.args
-        # 1. classifier step
-        critic_loss, logits, w = self.critic_loss(batch)
+        critic_loss, w = c_learning_critic_loss(logits, target_logits, batch["n_next"], args.gamma, args.w_clipping)
         self.critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_optimizer.step()
         losses = dict(critic_loss=critic_loss.detach(), logit_mean=logits.detach().mean(), w_mean=w.mean())
         # 2. actor step on all rows, through the just-updated online classifiers; no entropy term
         if global_step % args.actor_update_frequency == 0 or self.num_updates == 0:
-            x = torch.as_tensor(batch["x"], dtype=torch.float32, device=self.device)
             a_pi, logp = self.actor.sample(x)
             min_logit = self.critic(x, a_pi).min(dim=0).values
             objective = torch.sigmoid(min_logit) if args.actor_loss == "C" else F.logsigmoid(min_logit)
@@ -304,11 +274,7 @@ class CLearningAgent:
             getattr(self, name).load_state_dict(weights[name])
 
     def state_dict(self):
-        return {
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "critic_target": self.critic_target.state_dict(),
-        }
+        return {name: getattr(self, name).state_dict() for name in ("actor", "critic", "critic_target")}
 
     def state(self) -> dict:
         """Everything a resumed run needs: networks, optimizers, the update counter."""
@@ -324,9 +290,7 @@ class CLearningAgent:
         self.num_updates = int(state["num_updates"])
 
 
-# =============================================================================================
-# Replay for C-learning: next-state positives and replay-marginal random goals, no rewards
-# =============================================================================================
+# ==== Replay for C-learning: next-state positives and replay-marginal random goals, no rewards ====
 class CLearningReplayBuffer:
     """Transitions (s, a, s') of finished attempts with the achieved goals phi(s), phi(s') of this
     agent's goal map.  No reward is stored: C-learning never reads it.
@@ -364,7 +328,7 @@ class CLearningReplayBuffer:
 
     def add_attempt(self, obs, ag, action, next_obs, next_ag):
         idx = np.arange(self.total, self.total + len(action)) % self.capacity
-        for name, value in (("obs", obs), ("ag", ag), ("action", action), ("next_obs", next_obs), ("next_ag", next_ag)):
+        for name, value in zip(TRANSITION, (obs, ag, action, next_obs, next_ag)):
             getattr(self, name)[idx] = value
         self.total += len(action)
 
@@ -382,6 +346,10 @@ class CLearningReplayBuffer:
         }
 
 
+# what an attempt keeps of each step, s, phi(s), a, s', phi(s') (no reward): add_attempt's parameters
+TRANSITION = ("obs", "ag", "action", "next_obs", "next_ag")
+
+
 def agent_input(obs: dict) -> np.ndarray:
     """Classifier and policy see concat(s_full, g)."""
     return np.concatenate([obs["observation"], obs["desired_goal"]])
@@ -397,19 +365,13 @@ def goal_space_view(task, goal_space: str, reference):
         return lambda obs, mode: obs
 
     def view(obs, mode):
-        o = obs["observation"]
-        return {
-            "observation": o,
-            "achieved_goal": o.copy(),
-            "desired_goal": task.goal_state(obs["desired_goal"], mode, reference),
-        }
+        o, desired = obs["observation"], task.goal_state(obs["desired_goal"], mode, reference)
+        return {"observation": o, "achieved_goal": o.copy(), "desired_goal": desired}
 
     return view
 
 
-# =============================================================================================
-# Bidirectional curriculum (Section 4.2): trajectory pool, Eq. (hgg_cost), Eq. (hgg); T* and the goal of each attempt
-# =============================================================================================
+# ==== Bidirectional curriculum (Section 4.2): the pool, Eq. (hgg_cost), Eq. (hgg), T*, each attempt's goal ====
 class TrajectoryPool:
     """FIFO pool of past forward attempts (states s_0 ... s_T), final state included: the paper's
     trajectories run to s_{t_final}."""
@@ -584,16 +546,16 @@ class BidirectionalCurriculum:
             self.auxiliary_goals = task.phi_a_of(self.target_inits)
             return {"update_seconds": time.perf_counter() - t0}
         states, mask = pool.padded()
+        targets, v_min = (self.target_inits, self.target_goals), -1.0 / (1.0 - self.args.gamma)
         chosen, t_star, cost, valued_fraction = match_curriculum(
             task,
             states,
             mask,
             value_fn,
-            self.target_inits,
-            self.target_goals,
+            *targets,
             self.args.curriculum_c,
             self.value_scale,
-            -1.0 / (1.0 - self.args.gamma),
+            v_min,
             self.args.matching_method,
         )
         self.forward_goals = task.phi_f_of(states[chosen, t_star])  # phi_f(s_t*) of the matched trajectory
@@ -705,45 +667,36 @@ def next_mode(mode: str, succeeded: bool, use_auxiliary: bool, always_auxiliary:
     return "forward" if succeeded else "auxiliary"
 
 
-# =============================================================================================
-# Evaluation: deterministic forward policy; success rate and normalised distance
-# =============================================================================================
+# ==== Evaluation: deterministic forward policy; success rate and normalised distance ==============
 def evaluate(agent: CLearningAgent, eval_env, num_episodes, record=False, view=lambda obs, mode: obs):
-    """Success rate, return, and the normalised distance to the goal, averaged over episodes:
+    """Success rate, return and normalized_distance = ||phi_f(s_final) - g|| / ||phi_f(s_0) - g||
+    (1 = no progress, 0 = at the goal; s_final is the state at the first success or the eval
+    horizon; an episode that starts at its goal counts as 0), averaged over the episodes."""
 
-        normalized_distance = ||phi_f(s_final) - g|| / ||phi_f(s_0) - g||
+    def policy(obs):
+        return agent.act(agent_input(view(obs, "forward")), deterministic=True)
 
-    in the task's forward goal space, where s_0 is the episode's first and s_final its last
-    observation (the episode ends at the first success or at the eval horizon); an episode that
-    starts at its goal (||phi_f(s_0) - g|| = 0) counts as 0.  1 = no progress, 0 = at the goal."""
     successes, returns, distances, frames = [], [], [], []
     for ep in range(num_episodes):
-        env, video = eval_env, record and ep == 0  # frames of the first counted episode
-        obs, _ = env.reset()
+        obs, _ = eval_env.reset()
         d0 = float(np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]))
-        ret, success = 0.0, False
-        if video:
-            frames.append(env.render())
-        while True:
-            obs, r, terminated, truncated, info = env.step(
-                agent.act(agent_input(view(obs, "forward")), deterministic=True)
-            )
-            ret += r  # reported only; never used for learning
-            if video:
-                frames.append(env.render())
-            if terminated or truncated:
-                success = bool(info["is_success"])
-                break
+        ret, done, video = 0.0, False, record and ep == 0
+        frames += [eval_env.render()] if video else []
+        while not done:
+            obs, r, terminated, truncated, info = eval_env.step(policy(obs))
+            ret, done = ret + r, terminated or truncated  # the return is reported only; never used for learning
+            frames += [eval_env.render()] if video else []
+        if video:  # on past the end, so that a quick success is seen (the env is put back as it was)
+            frames += run_bookkeeping.video_tail(eval_env, policy, obs)
         d_final = float(np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]))
         distances.append(d_final / d0 if d0 > 0 else 0.0)
-        successes.append(success)
+        successes.append(bool(info["is_success"]))
         returns.append(ret)
-    return float(np.mean(successes)), float(np.mean(returns)), float(np.mean(distances)), frames
+    metrics = {"success_rate": successes, "return": returns, "normalized_distance": distances}
+    return {k: float(np.mean(v)) for k, v in metrics.items()}, frames
 
 
-# =============================================================================================
-# Algorithm 1: the non-episodic loop
-# =============================================================================================
+# ==== Algorithm 1: the non-episodic loop ==========================================================
 def train(args: Args, env=None, eval_env=None):
     task = envs_reset_free.get_task(args.env_id)
     total_timesteps = args.total_timesteps or task.total_timesteps
@@ -756,25 +709,18 @@ def train(args: Args, env=None, eval_env=None):
 
     # ---- envs: the oracle trains episodically on the evaluation task ---------------------------
     if env is None:
-        make = envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env
-        env = make(args.env_id, seed=args.seed)
-    if args.capture_video:
-        os.environ.setdefault("MUJOCO_GL", "egl")
+        env = (envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env)(args.env_id, seed=args.seed)
     if eval_env is None:  # rendering never changes the simulation, so a video changes no logged number
-        eval_env = envs_reset_free.make_eval_env(
-            args.env_id, seed=args.seed + 10_000, render_mode="rgb_array" if args.capture_video else None
-        )
-    goal_dim = task.observation_dim if args.goal_space == "state" else task.goal_dim  # the classifier's goals
-    in_dim = task.observation_dim + goal_dim
-    act_dim = task.action_dim
+        render_mode = "rgb_array" if args.capture_video else None
+        eval_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 10_000, render_mode=render_mode)
 
     # ---- Algorithm 1, line 1 (input): the two agents, each with its own replay buffer (no rewards stored)
     modes = ("forward", "auxiliary") if (args.auxiliary and not args.oracle) else ("forward",)
+    goal_dim = task.observation_dim if args.goal_space == "state" else task.goal_dim  # the classifier's goals
+    in_dim, act_dim = task.observation_dim + goal_dim, task.action_dim
     agents = {m: CLearningAgent(in_dim, act_dim, args, device) for m in modes}
-    buffers = {
-        m: CLearningReplayBuffer(args.buffer_size, task.observation_dim, goal_dim, act_dim, args.relabel_next_prob, rng)
-        for m in modes
-    }
+    dims = (task.observation_dim, goal_dim, act_dim)
+    buffers = {m: CLearningReplayBuffer(args.buffer_size, *dims, args.relabel_next_prob, rng) for m in modes}
 
     # ---- T* = (rho_0,tar, rho_tar), and where the goals of Algorithm 1, line 4 come from --------
     init_obs, target_goals, max_goal_distance = target_pairs(task, args.num_curriculum_goals, args.seed)
@@ -784,13 +730,8 @@ def train(args: Args, env=None, eval_env=None):
         goal_source = TaskGoals(task, env, init_obs, rng)
     pool = TrajectoryPool(args.curriculum_pool_size, task)
     view = goal_space_view(task, args.goal_space, init_obs[0])
-    value_fn = make_value_fn(
-        agents["forward"],
-        task,
-        args.curriculum_value_samples,
-        args.gamma,
-        (lambda states: states) if args.goal_space == "state" else task.phi_f_of,
-    )
+    goal_of = (lambda states: states) if args.goal_space == "state" else task.phi_f_of  # what the classifier reads
+    value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma, goal_of)
 
     # The oracle trains episodically on the evaluation task itself, so its attempts are the
     # evaluation episodes (eval horizon); reset-free attempts last the task's attempt length.
@@ -806,34 +747,18 @@ def train(args: Args, env=None, eval_env=None):
     mode = "forward"
     if not args.oracle:
         obs = env.set_goal(draw_goal(task, goal_source, mode, obs, args.goal_draws, env.sample_task_goal), mode)
-    attempt = collections.defaultdict(list)  # the transitions of the attempt in progress
+    attempt = {k: [] for k in TRANSITION}  # the transitions of the attempt in progress
 
     # ---- bookkeeping (skip on a first read): logs, checkpoints, signals; a resumed run goes on
     # exactly where its checkpoint left off
-    run = run_bookkeeping.Run(args, total_timesteps, EVAL_COLUMNS)
-    with run:
-        saved = run.start(
-            agents=agents,
-            buffers=buffers,
-            pool=pool,
-            goal_source=goal_source,
-            env=env,
-            eval_env=eval_env,
-            rng=rng,
-            loop=lambda: dict(
-                mode=mode,
-                obs=obs,
-                n_forward=n_forward,
-                attempt=dict(attempt),
-                eval_success=eval_success,
-                deployed_policy_metric=deployed_policy_metric,
-                last_eval_step=last_eval_step,
-            ),
-        )
+    with run_bookkeeping.Run(args, total_timesteps, EVAL_COLUMNS, env, eval_env) as run:
+
+        def loop_state():  # what a checkpoint keeps of the variables above
+            return mode, obs, n_forward, attempt, eval_success, deployed_policy_metric, last_eval_step
+
+        saved = run.start(loop_state, agents=agents, buffers=buffers, pool=pool, goal_source=goal_source, rng=rng)
         if saved:
-            mode, obs, n_forward, eval_success = saved["mode"], saved["obs"], saved["n_forward"], saved["eval_success"]
-            deployed_policy_metric, last_eval_step = saved["deployed_policy_metric"], saved["last_eval_step"]
-            attempt = collections.defaultdict(list, saved["attempt"])
+            mode, obs, n_forward, attempt, eval_success, deployed_policy_metric, last_eval_step = saved
 
         # Algorithm 1, lines 3 and 5 in one loop over env steps: an attempt (line 5's inner loop)
         # ends at its goal or its length, then lines 12-17 run and the next attempt starts.  Two
@@ -844,24 +769,15 @@ def train(args: Args, env=None, eval_env=None):
         for global_step in run.steps():  # up to total_timesteps, included: the last pass only evaluates
             if global_step % args.eval_frequency == 0 or global_step == total_timesteps:
                 # ---- evaluation of the deployed (forward) policy --------------------------------
-                success, ret, distance, frames = evaluate(
+                metrics, frames = evaluate(
                     agents["forward"], eval_env, args.num_eval_episodes, args.capture_video, view
                 )
                 # Eq. (arl): the policy deployed during (last_eval_step, global_step] is the one
                 # evaluated at last_eval_step, so that interval is charged 1 - its success.
                 if global_step > last_eval_step:
                     deployed_policy_metric += (1.0 - eval_success) * (global_step - last_eval_step)
-                last_eval_step, eval_success = global_step, success
-                run.evaluation(
-                    global_step,
-                    {
-                        "success_rate": success,
-                        "return": ret,
-                        "normalized_distance": distance,
-                        "deployed_policy_metric": deployed_policy_metric,
-                    },
-                    frames,
-                )
+                last_eval_step, eval_success = global_step, metrics["success_rate"]
+                run.evaluation(global_step, metrics | {"deployed_policy_metric": deployed_policy_metric}, frames)
             if global_step == total_timesteps:
                 break
             agent, buffer = agents[mode], buffers[mode]
@@ -876,13 +792,9 @@ def train(args: Args, env=None, eval_env=None):
                 run.record_losses(mode, agent.update(buffer.sample(args.batch_size), global_step))
 
             next_obs, _reward, terminated, truncated, info = env.step(action)  # line 7; the reward is never used
-            for key, value in (
-                ("obs", obs["observation"]),
-                ("ag", seen["achieved_goal"]),
-                ("action", action),
-                ("next_obs", next_obs["observation"]),
-                ("next_ag", view(next_obs, mode)["achieved_goal"]),
-            ):
+            transition = (obs["observation"], seen["achieved_goal"], action)  # s, its goal in the classifier's view, a
+            transition += (next_obs["observation"], view(next_obs, mode)["achieved_goal"])  # s', its goal
+            for key, value in zip(TRANSITION, transition):
                 attempt[key].append(value)
             obs = next_obs  # line 10: s <- s'
 
@@ -891,9 +803,7 @@ def train(args: Args, env=None, eval_env=None):
             succeeded = bool(info["is_success"])
             hard_reset = truncated and not args.oracle
             if succeeded or len(attempt["action"]) >= attempt_length or truncated or terminated:
-                buffer.add_attempt(  # line 8, for the whole attempt
-                    *(np.asarray(attempt[k]) for k in ("obs", "ag", "action", "next_obs", "next_ag"))
-                )
+                buffer.add_attempt(**attempt)  # line 8, for the whole attempt
                 run.attempt(global_step + 1, mode, succeeded, len(attempt["action"]))
                 if mode == "forward":
                     n_forward += 1
@@ -914,20 +824,15 @@ def train(args: Args, env=None, eval_env=None):
                     mode = next_mode(mode, succeeded, "auxiliary" in agents, args.always_auxiliary)
                     goal = draw_goal(task, goal_source, mode, obs, args.goal_draws, env.sample_task_goal)
                     obs = env.set_goal(goal, mode)
-                attempt = collections.defaultdict(list)
+                attempt = {k: [] for k in TRANSITION}
     return run.result()
 
 
-# =============================================================================================
-# Speed machinery (skip on a first read): the fused twin classifiers, bf16 autocast, the pruned value pass
-# =============================================================================================
-# Each piece is a default (or --bf16) because it is faster, and each computes what the plain form
-# above computes: the tests compare them.
-#
-# ---- the twin classifiers as one fused ensemble (--fused-critic, the default) -----------------
-# The same fused form as ibc_sac_continuous.py's twin Q, for the reason measured there: on a
-# 2-core CPU at the paper's sizes, an update with both heads as one batched matmul per layer is
-# 3-8 % faster in fp32 and 23-25 % faster under --bf16 than with two separate nn.Sequential heads.
+# ==== Speed machinery (skip on a first read): the fused twin classifiers, bf16 autocast, the pruned value pass ====
+# Each piece is a default (or --bf16) because it is faster, and computes what the plain form above does
+# (the tests compare them).  ---- The twin classifiers as one fused ensemble (--fused-critic): the fused
+# form of ibc_sac_continuous.py's twin Q, for the reason measured there (3-8 % faster updates in fp32 and
+# 23-25 % under --bf16 on a 2-core CPU than with two separate heads).
 class EnsembleLinear(nn.Module):
     """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
 
@@ -1000,9 +905,7 @@ def logits_for_many_actions(classifier, x, actions):
     m, b, a = actions.shape
     if not isinstance(classifier, FusedClassifier):
         return classifier(x.expand(m, *x.shape).reshape(m * b, -1), actions.reshape(m * b, a)).view(-1, m, b)
-    with torch.autocast(
-        device_type=x.device.type, dtype=torch.bfloat16, enabled=getattr(classifier, "runs_in_bf16", False)
-    ):
+    with torch.autocast(x.device.type, torch.bfloat16, enabled=getattr(classifier, "runs_in_bf16", False)):
         first = classifier.layers[0]
         n_x = x.shape[-1]
         h_state = torch.baddbmm(first.bias, x.unsqueeze(0).expand(classifier.num_c, *x.shape), first.weight[:, :n_x])
@@ -1082,9 +985,7 @@ def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_mi
     return np.where(mask & done[run], run_value[run], v_min), int(done.sum())
 
 
-# =============================================================================================
-# Flag checks (bookkeeping: skip on a first read); the checks both scripts share are in run_bookkeeping.py
-# =============================================================================================
+# ==== Flag checks (bookkeeping: skip on a first read); the checks both scripts share are in run_bookkeeping.py ====
 EVAL_COLUMNS = ["success_rate", "return", "deployed_policy_metric", "auxiliary_ratio", "normalized_distance"]
 
 
@@ -1097,35 +998,21 @@ def check_args(args: Args) -> list:
         errors.append(f"--relabel-next-prob must be in (0, 1), got {args.relabel_next_prob}")
     if args.w_clipping <= 0:
         errors.append(f"--w-clipping must be positive, got {args.w_clipping}")
-    if args.oracle and (args.always_auxiliary or not args.auxiliary):
-        errors.append(
-            "--oracle is episodic single-agent C-learning: it takes neither --always-auxiliary nor --no-auxiliary"
-        )
     if args.oracle and args.curriculum:
         errors.append("--oracle trains on the evaluation goals: it takes no --curriculum")
     return errors
 
 
 def evaluate_trained(args: Args) -> dict:
-    """--evaluate PATH: the trained run's forward policy on the evaluation env.  From a checkpoint the
-    evaluation env goes on where the run's evaluations were, so the run's last evaluation repeats exactly."""
-    trained = run_bookkeeping.load_trained(args.evaluate)
-    run_args = Args(**trained["args"])  # the trained run's sizes and env
-    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    if args.capture_video:
-        os.environ.setdefault("MUJOCO_GL", "egl")
-    render_mode = "rgb_array" if args.capture_video else None
+    """--evaluate PATH: the trained run's forward policy on the evaluation env."""
+    trained, run_args, device, eval_env = run_bookkeeping.open_trained(args, Args)
     task = envs_reset_free.get_task(run_args.env_id)
     goal_dim = task.observation_dim if run_args.goal_space == "state" else task.goal_dim
     agent = CLearningAgent(task.observation_dim + goal_dim, task.action_dim, run_args, device)
     agent.load_weights(trained["agents"]["forward"])
     init_obs, _, _ = target_pairs(task, run_args.num_curriculum_goals, run_args.seed)
     view = goal_space_view(task, run_args.goal_space, init_obs[0])  # the classifier's view, as in training
-    eval_env = envs_reset_free.make_eval_env(run_args.env_id, seed=run_args.seed + 10_000, render_mode=render_mode)
-    if trained["eval_env"] is not None:  # where the run's own evaluations were
-        eval_env.set_state(trained["eval_env"])
-    success, ret, distance, frames = evaluate(agent, eval_env, args.num_eval_episodes, args.capture_video, view)
-    metrics = {"success_rate": success, "return": ret, "normalized_distance": distance}
+    metrics, frames = evaluate(agent, eval_env, args.num_eval_episodes, args.capture_video, view)
     return run_bookkeeping.report_evaluation(trained, metrics, frames)
 
 

@@ -1,11 +1,9 @@
 # IBC: Demonstration-free Autonomous RL via Implicit and Bidirectional Curriculum
-# (Kim, Cho & Kim, ICML 2023), with SAC + HER agents.  CleanRL-style single file: read it top to
-# bottom next to the paper -- Args -> networks and the SAC agent -> HER buffer -> curriculum ->
-# evaluation -> train(), the non-episodic loop of Algorithm 1: plain SAC, a plain twin Q, the
-# plain value pass.  What follows train() is speed machinery (the fused twin Q and the pruned
-# value pass, faster forms of that plain code, tested equal to it and used by default; --bf16)
-# and the flag checks: skip it on a first read.  The bookkeeping (logs, signals, checkpoints) is
-# in run_bookkeeping.py.
+# (Kim, Cho & Kim, ICML 2023), with SAC + HER agents.  CleanRL-style single file: read it top to bottom
+# next to the paper -- Args -> networks and the SAC agent -> HER buffer -> curriculum -> evaluation ->
+# train(), the non-episodic loop of Algorithm 1.  After train(): speed machinery (faster forms of the plain
+# code above, tested equal to it, the defaults) and the flag checks: skip them on a first read.  The
+# bookkeeping (logs, signals, checkpoints) is in run_bookkeeping.py.
 #
 #   python ibc_sac_continuous.py --env-id FetchPush                    # IBC
 #   python ibc_sac_continuous.py --env-id FetchPush --no-curriculum    # IBC w/o bidirectional curriculum
@@ -37,33 +35,15 @@ from run_bookkeeping import Diverged, check_finite
 
 
 @dataclass
-class Args:
+class Args(run_bookkeeping.RunFlags):  # + the run's own flags: --run-name, --track, --capture-video, ...
     exp_name: str = os.path.basename(__file__)[: -len(".py")]
     """the name of this experiment (part of the run name)"""
-    run_name: Optional[str] = None
-    """the run's directory under runs/ (default: env id, experiment, variant, seed, start time and process id)"""
     seed: int = 1
     """seed of the experiment (python, numpy, torch and the envs)"""
     torch_deterministic: bool = True
     """if toggled, `torch.backends.cudnn.deterministic=True`"""
     cuda: bool = True
     """if toggled, use CUDA when it is available"""
-    track: bool = False
-    """if toggled, also log to Weights and Biases (needs `pip install wandb`)"""
-    wandb_project_name: str = "ibc"
-    """the wandb project name"""
-    wandb_entity: Optional[str] = None
-    """the entity (team) of the wandb project"""
-    capture_video: bool = False
-    """if toggled, record the first (counted) episode of every evaluation to `videos/<run-name>/`"""
-    save_model: bool = False
-    """if toggled, save both agents to `runs/<run-name>/<exp-name>.cleanrl_model` (also on a crash)"""
-    evaluate: Optional[str] = None
-    """instead of training, evaluate a trained run's forward policy for --num-eval-episodes episodes: a run
-    directory (its newest checkpoint, else its --save-model file), a checkpoint or a model file"""
-    checkpoint_frequency: int = 50_000
-    """write a resumable checkpoint to runs/<run-name>/ every this many env steps, at the end and when a signal
-    stops the run (0: never); the same command with the same --run-name resumes"""
 
     # ---- environment and budget -------------------------------------------------------------
     env_id: Annotated[str, tyro.conf.arg(help=envs_reset_free.ENV_ID_HELP)] = "FetchPush"
@@ -73,8 +53,6 @@ class Args:
     """evaluate the forward policy every this many environment steps (and at step 0 and the end)"""
     num_eval_episodes: int = 20
     """episodes per evaluation"""
-    log_frequency: int = 1000
-    """print a progress line and log losses every this many environment steps"""
 
     # ---- SAC (paper Table 2) -----------------------------------------------------------------
     critic_hidden_dim: int = 512
@@ -150,9 +128,7 @@ class Args:
     """episodic SAC+HER: a true reset and an evaluation goal before every attempt (the paper's oracle RL)"""
 
 
-# =============================================================================================
-# Networks (paper Table 2): LayerNorm+tanh trunk, 3x512 ReLU MLPs, orthogonal init
-# =============================================================================================
+# ==== Networks (paper Table 2): LayerNorm+tanh trunk, 3x512 ReLU MLPs, orthogonal init ============
 LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
 
 
@@ -222,12 +198,8 @@ class SACAgent:
         self.args, self.device = args, device
         self.actor = Actor(in_dim, act_dim, args.trunk_dim, args.actor_hidden_dim, args.actor_hidden_depth).to(device)
         critic = FusedCritic if args.fused_critic else Critic  # the same function, FusedCritic faster (speed machinery)
-        self.critic = critic(in_dim, act_dim, args.trunk_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(
-            device
-        )
-        self.critic_target = critic(
-            in_dim, act_dim, args.trunk_dim, args.critic_hidden_dim, args.critic_hidden_depth
-        ).to(device)
+        sizes = (in_dim, act_dim, args.trunk_dim, args.critic_hidden_dim, args.critic_hidden_depth)
+        self.critic, self.critic_target = critic(*sizes).to(device), critic(*sizes).to(device)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         if args.bf16:  # --bf16: every forward of the three networks under bfloat16 autocast, outputs in float32
@@ -303,12 +275,8 @@ class SACAgent:
         self.alpha = float(weights["alpha"])
 
     def state_dict(self):
-        return {
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "critic_target": self.critic_target.state_dict(),
-            "alpha": self.alpha,
-        }
+        nets = {name: getattr(self, name).state_dict() for name in ("actor", "critic", "critic_target")}
+        return nets | {"alpha": self.alpha}
 
     def state(self) -> dict:
         """Everything a resumed run needs: networks, optimizers, temperature, the update counter."""
@@ -324,9 +292,7 @@ class SACAgent:
         self.alpha, self.num_updates = float(state["alpha"]), int(state["num_updates"])
 
 
-# =============================================================================================
-# Replay with hindsight relabelling (HER 'future', k = 4), one buffer per agent
-# =============================================================================================
+# ==== Replay with hindsight relabelling (HER 'future', k = 4), one buffer per agent ===============
 class HERReplayBuffer:
     """Transitions of finished attempts; goals relabelled at sample time.
 
@@ -369,14 +335,7 @@ class HERReplayBuffer:
     def add_attempt(self, obs, ag, goal, action, next_obs, next_ag):
         n = len(action)
         idx = np.arange(self.total, self.total + n) % self.capacity
-        for name, value in (
-            ("obs", obs),
-            ("ag", ag),
-            ("goal", goal),
-            ("action", action),
-            ("next_obs", next_obs),
-            ("next_ag", next_ag),
-        ):
+        for name, value in zip(TRANSITION, (obs, ag, goal, action, next_obs, next_ag)):
             getattr(self, name)[idx] = value
         self.attempt_end[idx] = self.total + n - 1
         self.total += n
@@ -399,14 +358,16 @@ class HERReplayBuffer:
         }
 
 
+# what an attempt keeps of each step, s, phi(s), g, a, s', phi(s'): add_attempt's parameters
+TRANSITION = ("obs", "ag", "goal", "action", "next_obs", "next_ag")
+
+
 def agent_input(obs: dict) -> np.ndarray:
     """The agent sees observation (+) achieved goal (+) desired goal."""
     return np.concatenate([obs["observation"], obs["achieved_goal"], obs["desired_goal"]])
 
 
-# =============================================================================================
-# Bidirectional curriculum (Section 4.2): trajectory pool, Eq. (hgg_cost), Eq. (hgg); T* and the goal of each attempt
-# =============================================================================================
+# ==== Bidirectional curriculum (Section 4.2): the pool, Eq. (hgg_cost), Eq. (hgg), T*, each attempt's goal ====
 class TrajectoryPool:
     """FIFO pool of past forward attempts (states s_0 ... s_T), final state included: the paper's
     trajectories run to s_{t_final}."""
@@ -581,16 +542,16 @@ class BidirectionalCurriculum:
             self.auxiliary_goals = task.phi_a_of(self.target_inits)
             return {"update_seconds": time.perf_counter() - t0}
         states, mask = pool.padded()
+        targets, v_min = (self.target_inits, self.target_goals), -1.0 / (1.0 - self.args.gamma)
         chosen, t_star, cost, valued_fraction = match_curriculum(
             task,
             states,
             mask,
             value_fn,
-            self.target_inits,
-            self.target_goals,
+            *targets,
             self.args.curriculum_c,
             self.value_scale,
-            -1.0 / (1.0 - self.args.gamma),
+            v_min,
             self.args.matching_method,
         )
         self.forward_goals = task.phi_f_of(states[chosen, t_star])  # phi_f(s_t*) of the matched trajectory
@@ -692,33 +653,26 @@ def next_mode(mode: str, succeeded: bool, use_auxiliary: bool, always_auxiliary:
     return "forward" if succeeded else "auxiliary"
 
 
-# =============================================================================================
-# Evaluation: deterministic forward policy on the episodic eval env
-# =============================================================================================
+# ==== Evaluation: deterministic forward policy on the episodic eval env ===========================
 def evaluate(agent: SACAgent, eval_env, num_episodes, record=False):
+    """The deployed policy's success rate and return over ``num_episodes`` episodes, and the frames of the first one."""
     successes, returns, frames = [], [], []
     for ep in range(num_episodes):
-        env, video = eval_env, record and ep == 0  # frames of the first counted episode
-        obs, _ = env.reset()
-        ret, success = 0.0, False
-        if video:
-            frames.append(env.render())
-        while True:
-            obs, r, terminated, truncated, info = env.step(agent.act(agent_input(obs), deterministic=True))
-            ret += r
-            if video:
-                frames.append(env.render())
-            if terminated or truncated:
-                success = bool(info["is_success"])
-                break
-        successes.append(success)
+        obs, _ = eval_env.reset()
+        ret, done, video = 0.0, False, record and ep == 0
+        frames += [eval_env.render()] if video else []
+        while not done:
+            obs, r, terminated, truncated, info = eval_env.step(agent.act(agent_input(obs), deterministic=True))
+            ret, done = ret + r, terminated or truncated
+            frames += [eval_env.render()] if video else []
+        if video:  # on past the end, so that a quick success is seen (the env is put back as it was)
+            frames += run_bookkeeping.video_tail(eval_env, lambda o: agent.act(agent_input(o), deterministic=True), obs)
+        successes.append(bool(info["is_success"]))
         returns.append(ret)
-    return float(np.mean(successes)), float(np.mean(returns)), frames
+    return {"success_rate": float(np.mean(successes)), "return": float(np.mean(returns))}, frames
 
 
-# =============================================================================================
-# Algorithm 1: the non-episodic loop
-# =============================================================================================
+# ==== Algorithm 1: the non-episodic loop ==========================================================
 def train(args: Args, env=None, eval_env=None):
     task = envs_reset_free.get_task(args.env_id)
     total_timesteps = args.total_timesteps or task.total_timesteps
@@ -731,32 +685,18 @@ def train(args: Args, env=None, eval_env=None):
 
     # ---- envs: the oracle trains episodically on the evaluation task ---------------------------
     if env is None:
-        make = envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env
-        env = make(args.env_id, seed=args.seed)
-    if args.capture_video:
-        os.environ.setdefault("MUJOCO_GL", "egl")
+        env = (envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env)(args.env_id, seed=args.seed)
     if eval_env is None:  # rendering never changes the simulation, so a video changes no logged number
-        eval_env = envs_reset_free.make_eval_env(
-            args.env_id, seed=args.seed + 10_000, render_mode="rgb_array" if args.capture_video else None
-        )
-    in_dim = task.observation_dim + 2 * task.goal_dim
-    act_dim = task.action_dim
+        render_mode = "rgb_array" if args.capture_video else None
+        eval_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 10_000, render_mode=render_mode)
 
     # ---- Algorithm 1, line 1 (input): the two agents, each with its own HER buffer -------------
     modes = ("forward", "auxiliary") if (args.auxiliary and not args.oracle) else ("forward",)
+    in_dim, act_dim = task.observation_dim + 2 * task.goal_dim, task.action_dim
     agents = {m: SACAgent(in_dim, act_dim, args, device) for m in modes}
-    buffers = {
-        m: HERReplayBuffer(
-            args.buffer_size,
-            task.observation_dim,
-            task.goal_dim,
-            act_dim,
-            lambda ag, g, m=m: env.compute_reward(ag, g, {"mode": m}),
-            args.her_future_k,
-            rng,
-        )
-        for m in modes
-    }
+    dims = (task.observation_dim, task.goal_dim, act_dim)
+    reward_fns = {m: (lambda ag, g, m=m: env.compute_reward(ag, g, {"mode": m})) for m in modes}  # r(s', g) for HER
+    buffers = {m: HERReplayBuffer(args.buffer_size, *dims, reward_fns[m], args.her_future_k, rng) for m in modes}
 
     # ---- T* = (rho_0,tar, rho_tar), and where the goals of Algorithm 1, line 4 come from --------
     init_obs, target_goals, max_goal_distance = target_pairs(task, args.num_curriculum_goals, args.seed)
@@ -781,34 +721,18 @@ def train(args: Args, env=None, eval_env=None):
     mode = "forward"
     if not args.oracle:
         obs = env.set_goal(draw_goal(task, goal_source, mode, obs, args.goal_draws, env.sample_task_goal), mode)
-    attempt = collections.defaultdict(list)  # the transitions of the attempt in progress
+    attempt = {k: [] for k in TRANSITION}  # the transitions of the attempt in progress
 
     # ---- bookkeeping (skip on a first read): logs, checkpoints, signals; a resumed run goes on
     # exactly where its checkpoint left off
-    run = run_bookkeeping.Run(args, total_timesteps, EVAL_COLUMNS)
-    with run:
-        saved = run.start(
-            agents=agents,
-            buffers=buffers,
-            pool=pool,
-            goal_source=goal_source,
-            env=env,
-            eval_env=eval_env,
-            rng=rng,
-            loop=lambda: dict(
-                mode=mode,
-                obs=obs,
-                n_forward=n_forward,
-                attempt=dict(attempt),
-                eval_success=eval_success,
-                deployed_policy_metric=deployed_policy_metric,
-                last_eval_step=last_eval_step,
-            ),
-        )
+    with run_bookkeeping.Run(args, total_timesteps, EVAL_COLUMNS, env, eval_env) as run:
+
+        def loop_state():  # what a checkpoint keeps of the variables above
+            return mode, obs, n_forward, attempt, eval_success, deployed_policy_metric, last_eval_step
+
+        saved = run.start(loop_state, agents=agents, buffers=buffers, pool=pool, goal_source=goal_source, rng=rng)
         if saved:
-            mode, obs, n_forward, eval_success = saved["mode"], saved["obs"], saved["n_forward"], saved["eval_success"]
-            deployed_policy_metric, last_eval_step = saved["deployed_policy_metric"], saved["last_eval_step"]
-            attempt = collections.defaultdict(list, saved["attempt"])
+            mode, obs, n_forward, attempt, eval_success, deployed_policy_metric, last_eval_step = saved
 
         # Algorithm 1, lines 3 and 5 in one loop over env steps: an attempt (line 5's inner loop)
         # ends at its goal or its length, then lines 12-17 run and the next attempt starts.  Two
@@ -818,17 +742,13 @@ def train(args: Args, env=None, eval_env=None):
         for global_step in run.steps():  # up to total_timesteps, included: the last pass only evaluates
             if global_step % args.eval_frequency == 0 or global_step == total_timesteps:
                 # ---- evaluation of the deployed (forward) policy --------------------------------
-                success, ret, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes, args.capture_video)
+                metrics, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes, args.capture_video)
                 # Eq. (arl): the policy deployed during (last_eval_step, global_step] is the one
                 # evaluated at last_eval_step, so that interval is charged 1 - its success.
                 if global_step > last_eval_step:
                     deployed_policy_metric += (1.0 - eval_success) * (global_step - last_eval_step)
-                last_eval_step, eval_success = global_step, success
-                run.evaluation(
-                    global_step,
-                    {"success_rate": success, "return": ret, "deployed_policy_metric": deployed_policy_metric},
-                    frames,
-                )
+                last_eval_step, eval_success = global_step, metrics["success_rate"]
+                run.evaluation(global_step, metrics | {"deployed_policy_metric": deployed_policy_metric}, frames)
             if global_step == total_timesteps:
                 break
             agent, buffer = agents[mode], buffers[mode]
@@ -842,14 +762,9 @@ def train(args: Args, env=None, eval_env=None):
                 run.record_losses(mode, agent.update(buffer.sample(args.batch_size), global_step))
 
             next_obs, reward, terminated, truncated, info = env.step(action)  # line 7: s', r
-            for key, value in (
-                ("obs", obs["observation"]),
-                ("ag", obs["achieved_goal"]),
-                ("goal", obs["desired_goal"]),
-                ("action", action),
-                ("next_obs", next_obs["observation"]),
-                ("next_ag", next_obs["achieved_goal"]),
-            ):
+            transition = (obs["observation"], obs["achieved_goal"], obs["desired_goal"], action)  # s, phi(s), g, a
+            transition += (next_obs["observation"], next_obs["achieved_goal"])  # s', phi(s')
+            for key, value in zip(TRANSITION, transition):
                 attempt[key].append(value)
             obs = next_obs  # line 10: s <- s'
 
@@ -857,9 +772,7 @@ def train(args: Args, env=None, eval_env=None):
             succeeded = bool(info["is_success"])
             hard_reset = truncated and not args.oracle
             if succeeded or len(attempt["action"]) >= attempt_length or truncated or terminated:
-                buffer.add_attempt(  # line 8, for the whole attempt
-                    *(np.asarray(attempt[k]) for k in ("obs", "ag", "goal", "action", "next_obs", "next_ag"))
-                )
+                buffer.add_attempt(**attempt)  # line 8, for the whole attempt
                 run.attempt(global_step + 1, mode, succeeded, len(attempt["action"]))
                 if mode == "forward":
                     n_forward += 1
@@ -880,21 +793,15 @@ def train(args: Args, env=None, eval_env=None):
                     mode = next_mode(mode, succeeded, "auxiliary" in agents, args.always_auxiliary)
                     goal = draw_goal(task, goal_source, mode, obs, args.goal_draws, env.sample_task_goal)
                     obs = env.set_goal(goal, mode)
-                attempt = collections.defaultdict(list)
+                attempt = {k: [] for k in TRANSITION}
     return run.result()
 
 
-# =============================================================================================
-# Speed machinery (skip on a first read): the fused twin Q, bf16 autocast, the pruned value pass
-# =============================================================================================
-# Each piece is a default (or --bf16) because it is faster, and each computes what the plain form
-# above computes: the tests compare them.
-#
-# ---- the twin Q as one fused ensemble (--fused-critic, the default) ----------------------------
-# Measured on a 2-core CPU at the paper's sizes (512x3, batch 512; FetchPush;
-# benchmarks/bench_fused_critic.py): one SAC update with both Q heads as one batched matmul per
-# layer is 3-8 % faster in fp32 and 23-25 % faster under --bf16 than with the plain Critic's two
-# nn.Sequential heads, so the fused form is the default.
+# ==== Speed machinery (skip on a first read): the fused twin Q, bf16 autocast, the pruned value pass ====
+# Each piece is a default (or --bf16) because it is faster, and computes what the plain form above does
+# (the tests compare them).  ---- The twin Q as one fused ensemble (--fused-critic): on a 2-core CPU at the
+# paper's sizes (benchmarks/bench_fused_critic.py), an update with both Q heads as one batched matmul per
+# layer is 3-8 % faster in fp32 and 23-25 % faster under --bf16 than with the plain Critic's two heads.
 class EnsembleLinear(nn.Module):
     """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
 
@@ -926,10 +833,8 @@ class FusedCritic(nn.Module):
         """orthogonal_init, and an EnsembleLinear member by member."""
         if isinstance(module, EnsembleLinear):
             with torch.no_grad():
-                for e in range(module.weight.shape[0]):  # member e is (in, out): an nn.Linear weight transposed
-                    w = torch.empty(module.weight.shape[2], module.weight.shape[1])
-                    nn.init.orthogonal_(w)
-                    module.weight[e].copy_(w.T)
+                for w in module.weight:  # a member is (in, out): an nn.Linear weight transposed
+                    w.copy_(nn.init.orthogonal_(torch.empty(w.shape[1], w.shape[0])).T)
                 module.bias.zero_()
         else:
             orthogonal_init(module)
@@ -972,9 +877,7 @@ def q_values_for_many_actions(critic, x, actions):
     m, b, a = actions.shape
     if not isinstance(critic, FusedCritic):
         return critic(x.expand(m, *x.shape).reshape(m * b, -1), actions.reshape(m * b, a)).view(-1, m, b)
-    with torch.autocast(
-        device_type=x.device.type, dtype=torch.bfloat16, enabled=getattr(critic, "runs_in_bf16", False)
-    ):
+    with torch.autocast(x.device.type, torch.bfloat16, enabled=getattr(critic, "runs_in_bf16", False)):
         first = critic.heads[0]
         t = critic.trunk(x)  # (B, trunk)
         n_t = t.shape[-1]
@@ -1055,20 +958,11 @@ def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_mi
     return np.where(mask & done[run], run_value[run], v_min), int(done.sum())
 
 
-# =============================================================================================
-# Flag checks (bookkeeping: skip on a first read); the checks both scripts share are in run_bookkeeping.py
-# =============================================================================================
-CURRICULUM_FLAGS = (
-    "curriculum_pool_size",
-    "num_curriculum_goals",
-    "curriculum_update_frequency",
-    "curriculum_c",
-    "lipschitz_l",
-    "curriculum_value_samples",
-    "value_scaling",
-    "matching_method",
-    "goal_draws",
-)
+# ==== Flag checks (bookkeeping: skip on a first read); the checks both scripts share are in run_bookkeeping.py ====
+CURRICULUM_FLAGS = (  # what --oracle, which trains without a curriculum, does not take
+    "curriculum_pool_size num_curriculum_goals curriculum_update_frequency curriculum_c lipschitz_l "
+    "curriculum_value_samples value_scaling matching_method goal_draws"
+).split()
 EVAL_COLUMNS = ["success_rate", "return", "deployed_policy_metric", "auxiliary_ratio"]  # eval.csv after step, time
 
 
@@ -1081,37 +975,21 @@ def check_args(args: Args) -> list:
         errors.append(f"--min-temperature must be in (0, --init-temperature], got {args.min_temperature}")
     if args.temperature_lr < 0:
         errors.append(f"--temperature-lr must be >= 0, got {args.temperature_lr}")
-    if args.oracle:
-        defaults = Args()
-        changed = [f"--{n.replace('_', '-')}" for n in CURRICULUM_FLAGS if getattr(args, n) != getattr(defaults, n)]
-        if changed:
-            errors.append(
-                f"--oracle trains on the evaluation goals without a curriculum: it takes no {', '.join(changed)}"
-            )
-    if args.oracle and (args.always_auxiliary or not args.auxiliary):
-        errors.append(
-            "--oracle is episodic single-agent SAC+HER: it takes neither --always-auxiliary nor --no-auxiliary"
-        )
+    changed = [f"--{n.replace('_', '-')}" for n in CURRICULUM_FLAGS if getattr(args, n) != getattr(Args(), n)]
+    if args.oracle and changed:
+        errors.append(f"--oracle trains on the evaluation goals without a curriculum: it takes no {', '.join(changed)}")
     return errors
 
 
 def evaluate_trained(args: Args) -> dict:
-    """--evaluate PATH: the trained run's forward policy on the evaluation env.  From a checkpoint the
-    evaluation env goes on where the run's evaluations were, so the run's last evaluation repeats exactly."""
-    trained = run_bookkeeping.load_trained(args.evaluate)
-    run_args = Args(**trained["args"])  # the trained run's sizes and env
-    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
-    if args.capture_video:
-        os.environ.setdefault("MUJOCO_GL", "egl")
-    render_mode = "rgb_array" if args.capture_video else None
+    """--evaluate PATH: the trained run's forward policy on the evaluation env."""
+    trained, run_args, device, eval_env = run_bookkeeping.open_trained(args, Args)
     task = envs_reset_free.get_task(run_args.env_id)
     agent = SACAgent(task.observation_dim + 2 * task.goal_dim, task.action_dim, run_args, device)
     agent.load_weights(trained["agents"]["forward"])
-    eval_env = envs_reset_free.make_eval_env(run_args.env_id, seed=run_args.seed + 10_000, render_mode=render_mode)
-    if trained["eval_env"] is not None:  # where the run's own evaluations were
-        eval_env.set_state(trained["eval_env"])
-    success, ret, frames = evaluate(agent, eval_env, args.num_eval_episodes, args.capture_video)
-    return run_bookkeeping.report_evaluation(trained, {"success_rate": success, "return": ret}, frames)
+    return run_bookkeeping.report_evaluation(
+        trained, *evaluate(agent, eval_env, args.num_eval_episodes, args.capture_video)
+    )
 
 
 def main(argv=None):

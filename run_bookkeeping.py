@@ -33,7 +33,7 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import asdict, fields
+from dataclasses import asdict, dataclass, fields
 from typing import Callable, Optional
 
 import numpy as np
@@ -44,21 +44,39 @@ import envs_reset_free
 RUNS = "runs"  # every run lives in runs/<run name>/ under the working directory
 # What a checkpoint holds changes with the scripts; run_config.json records the layout a run's
 # checkpoints have, so a run checkpointed by another layout is refused up front, not half-loaded.
-CHECKPOINT_FORMAT = 3
-# Flags that may differ when a run is resumed: they change where and what is logged, not what is
-# learned.  --total-timesteps may grow (the run is extended).
-RESUMABLE_CHANGES = {
-    "total_timesteps",
-    "run_name",
-    "track",
-    "wandb_project_name",
-    "wandb_entity",
-    "capture_video",
-    "save_model",
-    "checkpoint_frequency",
-    "log_frequency",
-    "evaluate",
-}
+CHECKPOINT_FORMAT = 4
+
+
+@dataclass
+class RunFlags:
+    """The flags of a run's bookkeeping, which both scripts' Args inherit: where and what a run
+    logs and saves, never what it learns, so a resumed run may change them."""
+
+    run_name: Optional[str] = None
+    """the run's directory under runs/ (default: env id, experiment, variant, seed, start time and process id)"""
+    track: bool = False
+    """if toggled, also log to Weights and Biases (needs `pip install wandb`)"""
+    wandb_project_name: str = "ibc"
+    """the wandb project name"""
+    wandb_entity: Optional[str] = None
+    """the entity (team) of the wandb project"""
+    capture_video: bool = False
+    """if toggled, record the first episode of every evaluation, and 1 s past its end, to `videos/<run-name>/`"""
+    save_model: bool = False
+    """if toggled, save both agents to `runs/<run-name>/<exp-name>.cleanrl_model` (also on a crash)"""
+    evaluate: Optional[str] = None
+    """instead of training, evaluate a trained run's forward policy for --num-eval-episodes episodes: a run
+    directory (its newest checkpoint, else its --save-model file), a checkpoint or a model file"""
+    checkpoint_frequency: int = 50_000
+    """write a resumable checkpoint to runs/<run-name>/ every this many env steps, at the end and when a signal
+    stops the run (0: never); the same command with the same --run-name resumes"""
+    log_frequency: int = 1000
+    """print a progress line and log losses every this many environment steps"""
+
+
+# Flags that may differ when a run is resumed: the run flags, and --total-timesteps, which may
+# grow (the run is extended).
+RESUMABLE_CHANGES = {f.name for f in fields(RunFlags)} | {"total_timesteps"}
 PROGRESS_SECONDS = 30.0  # a progress line at least this often, whatever --log-frequency says
 MAX_NAME = 200  # characters of a run or experiment name (file names end at 255)
 
@@ -106,7 +124,9 @@ class Run:
     """One training run: its directory ``runs/<run name>``, held by one process at a time; the
     logs; the checkpoints of everything handed to ``start``; the stop signals."""
 
-    def __init__(self, args, total_timesteps: int, eval_columns: list):
+    def __init__(self, args, total_timesteps: int, eval_columns: list, env, eval_env):
+        """``env`` and ``eval_env`` are the run's environments: checkpointed with the rest, and
+        closed when the run ends."""
         self.args, self.total_timesteps, self.eval_columns = args, total_timesteps, list(eval_columns)
         self.name = args.run_name or default_run_name(args)
         self.dir = os.path.join(RUNS, self.name)
@@ -116,19 +136,20 @@ class Run:
             raise RunError(f"cannot create the run directory {self.dir}: {err.strerror or err}") from err
         self.lock = RunLock(self.dir)
         self.stop = StopSignals()
-        self.parts, self.loop_state, self.log = {}, None, None
+        self.parts, self.loop_state, self.log = {"env": env, "eval_env": eval_env}, None, None
         self.resume_step, self.last_checkpoint, self.last_checkpoint_step, self.losses = 0, None, None, {}
         self.step, self.diverged, self.started = 0, None, False
         self.on_cuda = bool(args.cuda) and torch.cuda.is_available()
 
     # ---- start: resume from the newest checkpoint that verifies, else begin -----------------
-    def start(self, loop: Callable[[], dict], **parts) -> Optional[dict]:
-        """Hand over everything a checkpoint holds, once: ``parts`` are objects with
+    def start(self, loop_state: Callable[[], tuple], **parts) -> Optional[tuple]:
+        """Hand over the rest of what a checkpoint holds, once: ``parts`` are objects with
         state()/load_state() (or get_state()/set_state(), or numpy Generators), or dicts of
-        them; ``loop`` returns the loop's own variables when called.  If the run has a
-        checkpoint, every part is restored in place and the loop variables it saved are
-        returned; otherwise None.  The csv logs are rewritten only after a restore succeeded."""
-        self.parts, self.loop_state = parts, loop
+        them; ``loop_state()`` returns the loop's own variables.  If the run has a checkpoint,
+        every part (the envs included) is restored in place and the loop variables it saved are
+        returned, in ``loop_state``'s order; otherwise None.  The csv logs are rewritten only
+        after a restore succeeded."""
+        self.parts, self.loop_state = parts | self.parts, loop_state
         saved, path = None, None
         if list_checkpoints(self.dir) and self.args.run_name:  # checked again under the lock: nobody changed it since
             errors = check_resume(self.args, check_lock=False)
@@ -229,6 +250,8 @@ class Run:
         self.log.attempt(step, mode, succeeded, length)
 
     def evaluation(self, step, metrics: dict, frames):
+        """One evaluation: ``metrics`` holds a value for each of the run's eval columns (the
+        auxiliary ratio is the log's own), ``frames`` the video of its first episode, if any."""
         self.log.evaluation(step, metrics, frames)
 
     def curriculum(self, step, stats: dict, curriculum):
@@ -340,8 +363,9 @@ def load_state_of(part, state) -> None:
 # =============================================================================================
 class RunLog:
     """What a run writes for its user: tensorboard (and wandb with --track), ``eval.csv`` (one
-    row per evaluation), ``attempts.csv`` (one row per attempt, at the step it ended), videos,
-    and the progress line with SPS and ETA.  It also keeps the statistics those report over the
+    row per evaluation), ``attempts.csv`` (one row per attempt, at the step it ended),
+    ``curriculum.jsonl`` (one record per curriculum update, at its step), videos, and the
+    progress line with SPS and ETA.  It also keeps the statistics those report over the
     recent attempts.  A resumed run drops whatever the killed one logged after its checkpoint."""
 
     def __init__(self, args, run_dir, resume_step, total_timesteps, eval_columns):
@@ -376,18 +400,26 @@ class RunLog:
         self.attempts_csv = open_csv(
             os.path.join(run_dir, "attempts.csv"), "step,mode,succeeded,length", resume_step + 1
         )
+        # curriculum updates are logged at the step they run in, before the step's end: a checkpoint
+        # at step S holds those of the steps before S, as eval.csv's rows.  The file is created by the
+        # first update (runs without a curriculum have none).
+        self.curriculum_path = os.path.join(run_dir, CURRICULUM_LOG)
+        prune_curriculum_log(self.curriculum_path, resume_step)
+        self.curriculum_file = None
         self.total_timesteps = total_timesteps
         self.start_time = time.time()
         self.last_log = (resume_step, self.start_time)  # the last progress line, for the recent SPS and ETA
         self.recent_modes = collections.deque(maxlen=1000)  # 1 = auxiliary attempt (Fig. fb-ratio)
         self.recent_forward_success = collections.deque(maxlen=100)
         self.eval_success = float("nan")
+        self.picture_interval = None  # the eval interval of the last curriculum picture
 
     def state(self) -> dict:
         return {
             "recent_modes": list(self.recent_modes),
             "recent_forward_success": list(self.recent_forward_success),
             "eval_success": self.eval_success,
+            "picture_interval": self.picture_interval,
             "elapsed": time.time() - self.start_time,
         }
 
@@ -395,6 +427,7 @@ class RunLog:
         self.recent_modes.extend(state["recent_modes"])
         self.recent_forward_success.extend(state["recent_forward_success"])
         self.eval_success = state["eval_success"]
+        self.picture_interval = state["picture_interval"]
         self.start_time = time.time() - state["elapsed"]
         self.last_log = (self.last_log[0], time.time())
 
@@ -443,11 +476,19 @@ class RunLog:
         )
 
     def curriculum(self, step, stats: dict, curriculum):
+        """One curriculum update: curriculum/* scalars and the picture ``curriculum/goals`` in
+        tensorboard, and one record in curriculum.jsonl."""
         for key, value in stats.items():
             self.writer.add_scalar(f"curriculum/{key}", value, step)
-        self.writer.add_image(
-            "curriculum/goals", curriculum_picture(curriculum.task, curriculum), step, dataformats="HWC"
-        )
+        interval = step // max(self.args.eval_frequency, 1)
+        if interval != self.picture_interval:  # a picture costs ~0.2 s: one per evaluation interval
+            self.picture_interval = interval
+            picture = curriculum_picture(curriculum.task, curriculum, step=step)
+            self.writer.add_image("curriculum/goals", picture, step, dataformats="HWC")
+        if self.curriculum_file is None:
+            self.curriculum_file = open(self.curriculum_path, "a")
+        self.curriculum_file.write(json.dumps(curriculum_record(step, stats, curriculum), separators=(",", ":")) + "\n")
+        self.curriculum_file.flush()  # whole records for a reader while the run goes on
 
     def progress(self, step, losses: dict, terminal_only=False):
         """The progress line; with ``terminal_only`` (the 30-second lines between two log steps)
@@ -474,14 +515,32 @@ class RunLog:
         )
 
     def flush(self):
-        for f in (self.eval_csv, self.attempts_csv):
-            f.flush()
-            os.fsync(f.fileno())
+        for f in (self.eval_csv, self.attempts_csv, self.curriculum_file):
+            if f is not None:
+                f.flush()
+                os.fsync(f.fileno())
 
     def close(self):
         self.writer.close()
         self.eval_csv.close()
         self.attempts_csv.close()
+        if self.curriculum_file is not None:
+            self.curriculum_file.close()
+
+
+VIDEO_TAIL_FRAMES = 25  # a recorded evaluation episode goes on this many frames (1 s) past its end
+
+
+def video_tail(env, policy, obs, frames: int = VIDEO_TAIL_FRAMES) -> list:
+    """The frames of ``policy`` acting on for up to ``frames`` steps after an evaluation episode
+    ended (never past the eval horizon), so that a video of a quick success shows it; the env is
+    then put back exactly as it was (``set_state``), so the evaluation goes on unchanged."""
+    state, tail = env.get_state(), []
+    for _ in range(min(frames, env.max_episode_steps - env.steps_since_reset)):
+        obs, *_ = env.step(policy(obs))
+        tail.append(env.render())
+    env.set_state(state)
+    return tail
 
 
 def open_csv(path: str, header: str, keep_before: int):
@@ -1000,12 +1059,28 @@ def check_args(args, bytes_per_transition: Callable) -> list:
         )
     if args.always_auxiliary and not args.auxiliary:
         errors.append("--always-auxiliary contradicts --no-auxiliary")
+    if args.oracle and (args.always_auxiliary or not args.auxiliary):
+        errors.append("--oracle trains one agent episodically: it takes neither --always-auxiliary nor --no-auxiliary")
     return errors
 
 
 # =============================================================================================
 # The entry point
 # =============================================================================================
+def open_trained(args, args_class):
+    """--evaluate PATH: the trained run (``load_trained``), its own flags as ``args_class``, the
+    device, and its evaluation env, seeded as the run seeded it and, from a checkpoint, where the
+    run's own evaluations were, so the run's last evaluation repeats exactly."""
+    trained = load_trained(args.evaluate)
+    run_args = args_class(**trained["args"])  # the trained run's sizes and env
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    render_mode = "rgb_array" if args.capture_video else None
+    eval_env = envs_reset_free.make_eval_env(run_args.env_id, seed=run_args.seed + 10_000, render_mode=render_mode)
+    if trained["eval_env"] is not None:
+        eval_env.set_state(trained["eval_env"])
+    return trained, run_args, device, eval_env
+
+
 def report_evaluation(trained: dict, metrics: dict, frames) -> dict:
     """The one line --evaluate prints (and the video of its first episode, with --capture-video)."""
     name = os.path.basename(os.path.dirname(os.path.abspath(trained["source"])))
@@ -1077,25 +1152,191 @@ def main(args_class, train: Callable, check_script_args: Callable, argv=None, ev
 
 
 # =============================================================================================
-# The curriculum picture
+# The curriculum: its picture (tensorboard's curriculum/goals) and its log, curriculum.jsonl
 # =============================================================================================
-def curriculum_picture(task, curriculum, size=256):
-    """Curriculum figure without matplotlib: forward goals red, auxiliary goals blue, T* goals
-    green and rho_0,tar black, in the task's 2-D projections.  HWC uint8."""
-    fd, ad = list(task.plot_dims_f), list(task.plot_dims_a)
-    groups = [
-        (curriculum.target_goals[:, fd], (0, 160, 0)),
-        (task.phi_a_of(curriculum.target_inits)[:, ad], (0, 0, 0)),
-        (curriculum.forward_goals[:, fd], (220, 0, 0)),
-        (curriculum.auxiliary_goals[:, ad], (0, 0, 220)),
-    ]
-    pts = np.concatenate([g for g, _ in groups])
-    lo, hi = pts.min(0), pts.max(0)
-    span = np.maximum(hi - lo, 1e-6).max() * 1.1
-    centre = (lo + hi) / 2
-    img = np.full((size, size, 3), 255, np.uint8)
-    for p, colour in groups:
-        uv = ((p - centre) / span + 0.5) * (size - 1)
-        for u, v in uv.astype(int):
-            img[max(0, size - 1 - v - 2) : size - v + 1, max(0, u - 2) : u + 3] = colour
-    return img
+CURRICULUM_LOG = "curriculum.jsonl"  # one JSON record per curriculum update, in the run directory
+CURRICULUM_DIGITS = 5  # significant digits of the floats in curriculum.jsonl
+# what a curriculum picture shows of a record, in the order it is drawn (the goals over the targets)
+CURRICULUM_STYLE = {
+    "target_goals": dict(marker="*", color="tab:green", label=r"$\rho_{tar}$ (target goals)", size=3.0),
+    "target_auxiliary_goals": dict(
+        marker="+", color="black", label=r"$\phi_a(\rho_{0,tar})$ (target starts)", size=2.5
+    ),
+    "forward_goals": dict(marker="o", color="red", label="forward goals", size=1.0),
+    "auxiliary_goals": dict(marker="o", color="blue", label="auxiliary goals", size=1.0),
+}
+
+
+def curriculum_goals(curriculum) -> dict:
+    """The four goal sets of a curriculum object, (K, goal_dim) arrays each: its forward and
+    auxiliary goals, rho_tar and phi_a(rho_0,tar) -- what a picture draws and a record keeps."""
+    return {
+        "forward_goals": np.asarray(curriculum.forward_goals, dtype=np.float64),
+        "auxiliary_goals": np.asarray(curriculum.auxiliary_goals, dtype=np.float64),
+        "target_goals": np.asarray(curriculum.target_goals, dtype=np.float64),
+        "target_auxiliary_goals": curriculum.task.phi_a_of(curriculum.target_inits),
+    }
+
+
+def rounded(x, digits: int = CURRICULUM_DIGITS):
+    """``x`` (a number, an array, or lists / dicts of them) as plain JSON values, floats to
+    ``digits`` significant digits, and non-finite floats as None (JSON has no NaN)."""
+    if isinstance(x, dict):
+        return {k: rounded(v, digits) for k, v in x.items()}
+    if isinstance(x, (np.ndarray, list, tuple)):
+        return [rounded(v, digits) for v in (x.tolist() if isinstance(x, np.ndarray) else x)]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    x = float(x)
+    return float(f"{x:.{digits}g}") if math.isfinite(x) else None
+
+
+def curriculum_record(step: int, stats: dict, curriculum) -> dict:
+    """One line of curriculum.jsonl: the update's step, its goals (curriculum_goals), each
+    target's distance to its goal divided by the run's max_goal_distance (forward: ||g_f,j - g*_j||,
+    auxiliary: ||g_a,j - phi_a(s0*_j)||), and the update's statistics.  Only ``stats``'s
+    update_seconds depends on the machine."""
+    task, goals = curriculum.task, curriculum_goals(curriculum)
+    scale = float(curriculum.max_goal_distance)
+    forward = task.goal_distance(goals["forward_goals"], goals["target_goals"]) / scale
+    auxiliary = task.goal_distance(goals["auxiliary_goals"], goals["target_auxiliary_goals"]) / scale
+    return rounded(
+        {"step": int(step), "max_goal_distance": scale}
+        | goals
+        | {"forward_distances": forward, "auxiliary_distances": auxiliary, "stats": dict(stats)}
+    )
+
+
+def _curriculum_lines(path: str) -> list:
+    """(line, record) of every whole record of a curriculum.jsonl ([] if there is none): a line
+    without its newline (a kill cut it) or that is no record with an integer step is skipped."""
+    try:
+        with open(path, errors="replace") as f:
+            lines = f.read().split("\n")[:-1]  # complete lines only
+    except FileNotFoundError:
+        return []
+    out = []
+    for line in lines:
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        step = record.get("step") if isinstance(record, dict) else None
+        if isinstance(step, int) and not isinstance(step, bool) and step >= 0:
+            out.append((line, record))
+    return out
+
+
+def read_curriculum_log(path: str) -> list:
+    """The records of a curriculum.jsonl, in the order they were written ([] if there is none)."""
+    return [record for _, record in _curriculum_lines(path)]
+
+
+def prune_curriculum_log(path: str, keep_before: int) -> None:
+    """What open_csv does for the csv logs: a resumed run keeps the records whose step is before
+    ``keep_before`` and drops those the killed run wrote after its checkpoint, and torn or foreign
+    lines; a new run (``keep_before`` 0) starts without any.  The file is rewritten atomically, and
+    removed when no record is left."""
+    if not os.path.exists(path):
+        return
+    kept = [line for line, record in _curriculum_lines(path) if record["step"] < keep_before] if keep_before else []
+    if kept:
+        write_atomic(path, "\n".join(kept) + "\n")
+    else:
+        os.remove(path)
+
+
+def draw_curriculum(ax, panel, goals: dict, marker_size: float = 10.0, title: Optional[str] = None) -> list:
+    """One panel of the curriculum picture onto a matplotlib Axes: the panel's fixed window,
+    axis labels and geometry (an ``envs_reset_free.CurriculumPanel``), then ``goals`` -- a dict
+    with curriculum_goals' keys, arrays or a curriculum.jsonl record's lists -- in the panel's goal
+    dims.  Goals outside the window are counted in its corner.  Returns the legend's (handle,
+    label) pairs of what was drawn."""
+    for shape in panel.shapes:
+        pts = np.asarray(shape.points, dtype=np.float64).reshape(-1, 2)
+        style = dict(color=shape.colour, label=shape.label or None)
+        if shape.kind == "polygon" and shape.fill:
+            ax.fill(pts[:, 0], pts[:, 1], alpha=0.6, lw=0, zorder=0, **style)
+        elif shape.kind in ("polygon", "line"):
+            closed = np.concatenate([pts, pts[:1]]) if shape.kind == "polygon" else pts
+            ax.plot(closed[:, 0], closed[:, 1], ls=shape.linestyle, lw=1.0, zorder=1, **style)
+        elif shape.kind == "point":
+            ax.plot(pts[:, 0], pts[:, 1], ls="", marker="s", ms=3.5, zorder=1, **style)
+        else:
+            raise ValueError(f"unknown shape kind {shape.kind!r}")
+    (x0, x1), (y0, y1) = panel.xlim, panel.ylim
+    outside = 0
+    for key, style in CURRICULUM_STYLE.items():
+        dims = panel.forward_dims if key in ("forward_goals", "target_goals") else panel.auxiliary_dims
+        if dims is None or goals.get(key) is None:
+            continue
+        pts = np.asarray(goals[key], dtype=np.float64)[:, list(dims)]
+        ax.scatter(
+            pts[:, 0],
+            pts[:, 1],
+            s=marker_size * style["size"],
+            marker=style["marker"],
+            color=style["color"],
+            label=style["label"],
+            linewidths=0.8 if style["marker"] == "+" else 0.0,
+            alpha=0.85,
+            zorder=3 if key.startswith("target") else 4,
+        )
+        if key in ("forward_goals", "auxiliary_goals"):
+            outside += int(np.sum((pts[:, 0] < x0) | (pts[:, 0] > x1) | (pts[:, 1] < y0) | (pts[:, 1] > y1)))
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel(panel.xlabel, fontsize=6, labelpad=1)
+    ax.set_ylabel(panel.ylabel, fontsize=6, labelpad=1)
+    ax.set_title(panel.title if title is None else title, fontsize=6, pad=2, y=1.0)  # y: no layout search
+    ax.locator_params(nbins=5)
+    ax.tick_params(labelsize=5, length=2, pad=1)
+    if outside:
+        ax.text(0.99, 0.01, f"{outside} goals outside", transform=ax.transAxes, ha="right", va="bottom", fontsize=5)
+    return list(zip(*ax.get_legend_handles_labels()))
+
+
+def curriculum_legend(fig, pairs: list, ncol: int, fontsize: float = 5.5):
+    """One legend for a figure of curriculum panels: each label once, at the bottom."""
+    unique = dict((label, handle) for handle, label in pairs)
+    return fig.legend(
+        list(unique.values()),
+        list(unique),
+        loc="lower center",
+        ncol=ncol,
+        fontsize=fontsize,
+        frameon=False,
+        handlelength=1.5,
+        columnspacing=1.0,
+        borderaxespad=0.2,
+    )
+
+
+def curriculum_picture(task, curriculum, size=320, step=None):
+    """The curriculum's goals over the task's geometry, one panel per ``task.curriculum_panels``
+    (each ``size`` pixels square, side by side), forward goals red, auxiliary goals blue, rho_tar
+    and phi_a(rho_0,tar) as targets, a legend, and the step in the title.  Every panel's window
+    is fixed by the task table, so pictures of one run compare at a glance.  HWC uint8, ``size``
+    pixels high.  Drawn with matplotlib's Agg canvas directly: pyplot's state is left alone."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    panels = task.curriculum_panels
+    if not panels:
+        raise ValueError(f"{task.env_id} has no curriculum panels in its task table")
+    dpi = 100
+    fig = Figure(figsize=(size * len(panels) / dpi, size / dpi), dpi=dpi)
+    canvas = FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(panels), squeeze=False)[0]
+    fig.subplots_adjust(left=0.1 / len(panels), right=1 - 0.03 / len(panels), bottom=0.2, top=0.88, wspace=0.25)
+    goals = curriculum_goals(curriculum)
+    pairs = []
+    for ax, panel in zip(axes, panels):
+        pairs += draw_curriculum(ax, panel, goals, marker_size=size / 32)
+    curriculum_legend(fig, pairs, ncol=3 * len(panels), fontsize=5 if len(panels) == 1 else 5.5)
+    fig.suptitle(task.env_id + ("" if step is None else f", step {int(step):,}"), fontsize=7, y=0.985)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()

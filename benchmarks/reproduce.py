@@ -34,7 +34,10 @@ dependency: ``pip install submitit``; one array job, requeued on preemption or t
 rate against env steps, mean over seeds with a 95 % bootstrap band, one panel per env) and
 ``<figures-dir>/<figure>.md`` (mean and 95 % CI at fixed fractions of the budget).  The 'earl'
 figure also draws the success rates other groups published on its two tasks, and its table gives
-the mean and range over seeds at 250k, 500k and 1M steps, then the published values.
+the mean and range over seeds at 250k, 500k and 1M steps, then the published values.  Where runs
+have a ``curriculum.jsonl`` (with ``--from DIR``, ``DIR/<run-name>_curriculum.jsonl``), it also
+writes ``<figures-dir>/<figure>_curriculum.png``: per env, one run's curriculum goals at four moments
+over the task's geometry and their distances to the targets over the run (``plot_curriculum``).
 """
 
 from __future__ import annotations
@@ -72,6 +75,9 @@ VARIANTS = {
     "oracle": ("ibc_sac_continuous.py", ["--oracle"]),
     "c-learning": ("ibc_c_learning.py", []),
     "c-learning-curriculum": ("ibc_c_learning.py", ["--curriculum"]),
+    # a sensitivity study of c in Eq. (hgg_cost), not a variant of the paper (which uses c = 3)
+    "ibc-c0.3": ("ibc_sac_continuous.py", ["--curriculum-c", "0.3"]),
+    "ibc-c0": ("ibc_sac_continuous.py", ["--curriculum-c", "0"]),
 }
 VARIANT_LABELS = {
     "ibc": "IBC",
@@ -81,6 +87,8 @@ VARIANT_LABELS = {
     "oracle": "oracle RL",
     "c-learning": "IBC with C-learning",
     "c-learning-curriculum": "IBC with C-learning + curriculum",
+    "ibc-c0.3": "IBC, c = 0.3",
+    "ibc-c0": "IBC, c = 0",
 }
 # the paper's figures: (variants, env ids)
 PRESETS = {
@@ -90,6 +98,8 @@ PRESETS = {
     "auxiliary-ratio": (["ibc"], list(envs_reset_free.ENV_IDS)),
     # not a figure of the paper: the two tasks where other groups published numbers (PUBLISHED below)
     "earl": (["ibc", "naive"], ["SawyerDoor", "TabletopManipulation"]),
+    # not a figure of the paper: how the weight c of the initial-state term shapes Point-U-Maze's curriculum
+    "c-study": (["ibc", "ibc-c0.3", "ibc-c0", "naive"], ["PointUMaze"]),
 }
 # exit codes of a run stopped by a signal (it checkpointed and resumes): SIGHUP, SIGINT, SIGUSR1, SIGUSR2, SIGTERM
 INTERRUPTED = {129, 130, 138, 140, 143}
@@ -126,8 +136,10 @@ SWEEP_FLAGS = {
 BEFORE_FIRST_CHECKPOINT = (
     "eval.csv",
     "attempts.csv",
+    "curriculum.jsonl",
     "eval.csv.tmp",
     "attempts.csv.tmp",
+    "curriculum.jsonl.tmp",
     "run_config.json",
     "run_config.json.tmp",
     "run.lock",
@@ -164,14 +176,14 @@ EARL_MARKS = (250_000, 500_000, 1_000_000)  # the steps of the 'earl' table
 
 @dataclass
 class Args:
-    figure: Literal["main", "ablation", "reward-free", "auxiliary-ratio", "earl"] = "ablation"
-    """which figure of the paper (or 'earl': IBC and naive RL on the two EARL tasks): its preset gives the
-    variants and env ids"""
+    figure: Literal["main", "ablation", "reward-free", "auxiliary-ratio", "earl", "c-study"] = "ablation"
+    """which figure of the paper (or 'earl': IBC and naive RL on the two EARL tasks; 'c-study': IBC with
+    c = 3, 0.3 and 0 in Eq. (hgg_cost), and naive RL, on PointUMaze): its preset gives the variants and env ids"""
     env_ids: Optional[list[str]] = None
     """override the preset's env ids"""
     variants: Optional[list[str]] = None
     """override the preset's variants (ibc, ibc-no-bidirectional, naive, fbrl, oracle, c-learning,
-    c-learning-curriculum)"""
+    c-learning-curriculum, ibc-c0.3, ibc-c0)"""
     seeds: list[int] = dataclasses.field(default_factory=lambda: [1, 2, 3, 4, 5])
     """seeds of every (env, variant)"""
     scale: Literal["paper", "cpu"] = "paper"
@@ -742,12 +754,107 @@ def plot(runs: list[Run], args: Args) -> None:
     os.makedirs(args.figures_dir, exist_ok=True)
     png = os.path.join(args.figures_dir, f"{args.figure}.png")
     md = png[:-4] + ".md"
+    table += plot_curriculum(runs, args)
     fig.savefig(png + ".tmp", dpi=120, format="png", bbox_inches="tight" if earl else None)
     with open(md + ".tmp", "w") as f:
         f.write("\n".join(table) + "\n")
     os.replace(png + ".tmp", png)
     os.replace(md + ".tmp", md)
     print(f"wrote {png} and {md}", flush=True)
+
+
+def curriculum_path(run: Run, args: Args) -> str:
+    """Where a run's curriculum log is: its own curriculum.jsonl, or the copy kept under --from
+    as ``<run-name>_curriculum.jsonl``."""
+    if args.from_dir:
+        return os.path.join(args.from_dir, f"{run.name}_curriculum.jsonl")
+    return os.path.join(args.runs_dir, run.name, run_bookkeeping.CURRICULUM_LOG)
+
+
+def curriculum_moments(n: int) -> list:
+    """The updates a curriculum figure shows of n: the first, a third, two thirds and the last."""
+    return sorted({0, n // 3, (2 * n) // 3, n - 1}) if n else []
+
+
+def plot_curriculum(runs: list[Run], args: Args) -> list:
+    """The paper-style curriculum figure ``<figures-dir>/<figure>_curriculum.png``: for each env,
+    the first of its runs (in the grid's order) that has a curriculum log, its goals at four
+    moments side by side over the task's geometry (run_bookkeeping.draw_curriculum, the panels
+    of tensorboard's curriculum/goals), and the normalised distances of its goals to their
+    targets over the run.  Returns the lines it adds to the figure's table ([] and a note when no
+    run has a curriculum log: nothing is drawn)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    chosen = {}  # env id -> (run, records)
+    for run in runs:
+        if run.env_id not in chosen:
+            records = run_bookkeeping.read_curriculum_log(curriculum_path(run, args))
+            if records:
+                chosen[run.env_id] = (run, records)
+    if not chosen:
+        where = (
+            f"{args.from_dir}/<run-name>_curriculum.jsonl"
+            if args.from_dir
+            else f"{args.runs_dir}/<run-name>/{run_bookkeeping.CURRICULUM_LOG}"
+        )
+        print(f"no curriculum figure: none of the {len(runs)} runs has a curriculum log in {where}", flush=True)
+        return []
+    columns = 4
+    rows = [(env_id, panel) for env_id in chosen for panel in envs_reset_free.get_task(env_id).curriculum_panels]
+    legend_rows = 3  # the figure's legend: every label of the geometry and the goals, 6 a row
+    height = 2.45 * len(rows) + 0.3 + 0.16 * legend_rows
+    fig = Figure(figsize=(2.3 * columns + 3.4, height), dpi=120)
+    canvas = FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(len(rows), columns + 1, width_ratios=[1] * columns + [1.5], hspace=0.45, wspace=0.3)
+    pairs, lines, row = [], ["\n## Curriculum\n"], 0
+    for env_id, (run, records) in chosen.items():
+        task = envs_reset_free.get_task(env_id)
+        moments = curriculum_moments(len(records))
+        for p, panel in enumerate(task.curriculum_panels):
+            for c, i in enumerate(moments):
+                ax = fig.add_subplot(grid[row + p, c])
+                step = records[i]["step"]
+                title = f"{env_id}, step {step:,}\n{panel.title}" if p == 0 else panel.title
+                pairs += run_bookkeeping.draw_curriculum(ax, panel, records[i], marker_size=9.0, title=title)
+                if c:
+                    ax.set_ylabel("")
+        ax = fig.add_subplot(grid[row : row + len(task.curriculum_panels), columns])
+        steps = np.array([r["step"] for r in records])
+        fwd = [np.array(r["forward_distances"], dtype=float) for r in records]  # null (non-finite) -> nan
+        aux = [np.array(r["auxiliary_distances"], dtype=float) for r in records]
+        for values, label, style in (
+            ([np.nanmean(d) for d in fwd], "forward, mean", dict(color="red")),
+            ([np.nanpercentile(d, 90) for d in fwd], "forward, p90", dict(color="red", ls="--")),
+            ([np.nanmax(d) for d in fwd], "forward, max", dict(color="red", ls=":")),
+            ([np.nanmean(d) for d in aux], "auxiliary, mean", dict(color="blue")),
+        ):
+            ax.plot(steps, values, label=label, lw=1.0, **style)
+        for i in moments:
+            ax.axvline(records[i]["step"], color="0.7", lw=0.6, zorder=0)
+        ax.set_title(f"{run.name}: goal-to-target distance", fontsize=6)
+        ax.set_xlabel("environment steps", fontsize=6)
+        ax.set_ylabel("distance / max goal distance", fontsize=6)
+        ax.set_ylim(bottom=0)
+        ax.tick_params(labelsize=5)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=5, loc="upper right")
+        row += len(task.curriculum_panels)
+        shown = ", ".join(f"{records[i]['step']:,}" for i in moments)
+        lines.append(
+            f"- {env_id}: `{run.name}`, {len(records)} curriculum updates; goals at steps {shown}; "
+            f"mean normalised forward distance {np.nanmean(fwd[0]):.3f} at the first update, "
+            f"{np.nanmean(fwd[-1]):.3f} at the last"
+        )
+    labels = len({label for _, label in pairs})
+    run_bookkeeping.curriculum_legend(fig, pairs, ncol=max(6, -(-labels // legend_rows)), fontsize=6)
+    fig.subplots_adjust(left=0.05, right=0.98, top=1 - 0.3 / height, bottom=(0.3 + 0.16 * legend_rows) / height)
+    png = os.path.join(args.figures_dir, f"{args.figure}_curriculum.png")
+    canvas.print_png(png + ".tmp")
+    os.replace(png + ".tmp", png)
+    print(f"wrote {png}", flush=True)
+    lines.insert(1, f"Curriculum figure: `{os.path.basename(png)}` (forward goals red, auxiliary goals blue).\n")
+    return lines
 
 
 def main(argv=None):

@@ -172,12 +172,13 @@ def test_normalized_distance_on_a_scripted_episode():
     probe = envs_reset_free.make_eval_env("TabletopManipulation", seed=0)
     obs0, _ = probe.reset()  # same seed: the same goal the evaluation will draw
     d0 = np.linalg.norm(obs0["achieved_goal"] - obs0["desired_goal"])
-    success, ret, dist, _ = ibc_c_learning.evaluate(ScriptedAgent(5), env, 1)
+    metrics, _ = ibc_c_learning.evaluate(ScriptedAgent(5), env, 1)
+    success, ret, dist = metrics["success_rate"], metrics["return"], metrics["normalized_distance"]
     assert not success and ret == -200.0
     # hand moved 5 x 0.2 = 1.0 along x; mug untouched
     assert dist == pytest.approx(math.sqrt(1.0 + d0**2) / d0, rel=1e-12)
     env = envs_reset_free.make_eval_env("TabletopManipulation", seed=0)
-    assert ibc_c_learning.evaluate(ScriptedAgent(0), env, 3)[2] == pytest.approx(1.0)
+    assert ibc_c_learning.evaluate(ScriptedAgent(0), env, 3)[0]["normalized_distance"] == pytest.approx(1.0)
 
 
 def test_value_proxy_range_and_monotonicity():

@@ -128,7 +128,7 @@ def test_capture_video_and_save_model(tmp_path):
         (["--batch-size", "-3"], "--batch-size must be positive, got -3"),
         (["--batch-size", "64", "--buffer-size", "32"], "--batch-size 64 is larger than --buffer-size 32"),
         (["--always-auxiliary", "--no-auxiliary"], "--always-auxiliary contradicts --no-auxiliary"),
-        (["--oracle", "--always-auxiliary"], "--oracle is episodic single-agent"),
+        (["--oracle", "--always-auxiliary"], "--oracle trains one agent episodically"),
         (["--num-curriculum-goals", "60", "--curriculum-pool-size", "50"], "exceeds --curriculum-pool-size"),
         (["--gamma", "1.5"], "--gamma must be in (0, 1)"),
     ],

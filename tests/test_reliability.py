@@ -277,7 +277,8 @@ def test_deployed_policy_metric_charges_the_previous_evaluation(tmp_path, monkey
 
     def fake_evaluate(agent, env, n, record=False, view=None):
         success = next(scripted)
-        return (success, -1.0, 1.0, []) if module is ibc_c_learning else (success, -1.0, [])
+        metrics = {"success_rate": success, "return": -1.0}
+        return (metrics | {"normalized_distance": 1.0} if module is ibc_c_learning else metrics), []
 
     monkeypatch.setattr(module, "evaluate", fake_evaluate)
     monkeypatch.chdir(tmp_path)
