@@ -280,11 +280,8 @@ class SACAgent:
 
     def state(self) -> dict:
         """Everything a resumed run needs: networks, optimizers, temperature, the update counter."""
-        return self.state_dict() | {
-            "actor_optimizer": self.actor_optimizer.state_dict(),
-            "critic_optimizer": self.critic_optimizer.state_dict(),
-            "num_updates": self.num_updates,
-        }
+        optimizers = {name: getattr(self, name).state_dict() for name in ("actor_optimizer", "critic_optimizer")}
+        return self.state_dict() | optimizers | {"num_updates": self.num_updates}
 
     def load_state(self, state: dict) -> None:
         for name in ("actor", "critic", "critic_target", "actor_optimizer", "critic_optimizer"):
@@ -425,14 +422,12 @@ def initial_state_distances(task, states, target_inits):
 
 
 def value_bias_scale(value_scaling, gamma, lipschitz_l, max_goal_distance):
-    """The factor in front of V in Eq. (hgg_cost), where the paper writes 1/L (L from Eq.
-    (lipschitz), which turns Eq. (value_ftn) into the surrogate Eq. (surrogate)).
-
-    'normalized' (default): (1 - gamma) * max_goal_distance / L, i.e. the paper's V/L applied to
-    the value normalised to [-1, 0] ((1 - gamma) V) and to distances normalised by the largest
-    rho_0-to-target distance: the units in which L = 5 (Table 2) is meaningful.  'raw': 1/L
-    literally, with V in [-1/(1-gamma), 0] -- with L = 5 the value term (up to 20) then swamps
-    goal distances of ~0.3 m."""
+    """The factor in front of V in Eq. (hgg_cost), where the paper writes 1/L (L from Eq. (lipschitz),
+    which turns Eq. (value_ftn) into the surrogate Eq. (surrogate)).  'normalized' (default):
+    (1 - gamma) * max_goal_distance / L, the paper's V/L applied to the value normalised to [-1, 0]
+    ((1 - gamma) V) and to distances normalised by the largest rho_0-to-target distance: the units in
+    which L = 5 (Table 2) is meaningful.  'raw': 1/L literally, with V in [-1/(1-gamma), 0] -- with
+    L = 5 the value term (up to 20) then swamps goal distances of ~0.3 m."""
     if value_scaling == "normalized":
         return (1.0 - gamma) * max_goal_distance / lipschitz_l
     return 1.0 / lipschitz_l
@@ -468,17 +463,13 @@ def values_at_every_state(states, mask, value_fn, v_min):
 def match_curriculum(
     task, states, mask, value_fn, target_inits, target_goals, c, value_scale, v_min, method="mcmf", exhaustive=False
 ):
-    """Eq. (hgg): the K pool states, one per target, that minimise the total cost of Eq.
-    (hgg_cost) under Eq. (with_constraint) (each trajectory supplies at most one state).
-
-    The cost reads V at every pool state (``values_at_every_state``, ``exhaustive=True``).  By
-    default the same matching is computed through ``pool_values`` (speed machinery, below
-    train()), which values only the states that can enter it and gives the others ``v_min``: the
-    same total cost, and the same chosen states when the optimal matching is unique.
-
-    With fewer distinct trajectories than targets the matching is infeasible; the pool is then
-    repeated, but only as often as needed (ceil(K / N) copies).  Returns the chosen trajectory
-    and t* per target, the total cost, and the fraction of pool states the value pass ran on."""
+    """Eq. (hgg): the K pool states, one per target, that minimise the total cost of Eq. (hgg_cost)
+    under Eq. (with_constraint) (each trajectory supplies at most one state).  The cost reads V at
+    every pool state (``values_at_every_state``, ``exhaustive=True``); by default it goes through
+    ``pool_values`` (speed machinery), which values only the states that can enter the matching: the
+    same total cost, and the same chosen states when the optimum is unique.  With fewer distinct
+    trajectories than targets the pool is repeated, only as often as needed (ceil(K / N) copies).
+    Returns the chosen trajectory and t* per target, the total cost, and the share of states valued."""
     n, k = len(states), len(target_goals)
     copies = max(1, math.ceil(k / n))
     dist = goal_distances(task, states, target_goals)
@@ -528,11 +519,10 @@ class BidirectionalCurriculum:
             setattr(self, key, value)
 
     def update(self, pool: TrajectoryPool, value_fn) -> dict:
-        """Re-choose the K forward and K auxiliary goals.  Returns what the scripts log: the
-        matching's total cost, ``forward_distance`` = mean_j ||g_f,j - g*_j|| / max_goal_distance
-        and ``auxiliary_distance`` = mean_j ||g_a,j - phi_a(s0*_j)|| / max_goal_distance (how
-        far the curriculum goals are from their targets, Fig. curriculum-visualize), the
-        fraction of pool states valued, and the update's wall time."""
+        """Re-choose the K forward and K auxiliary goals.  Returns what the scripts log: the total
+        cost, forward_distance = mean_j ||g_f,j - g*_j|| / max_goal_distance (and its p90 and max),
+        auxiliary_distance = mean_j ||g_a,j - phi_a(s0*_j)|| / max_goal_distance (Fig.
+        curriculum-visualize), the share of pool states valued, and the update's wall time."""
         t0 = time.perf_counter()
         task = self.task
         if task.redraw_targets_each_update:
@@ -892,31 +882,27 @@ def q_values_for_many_actions(critic, x, actions):
 
 
 def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_min, needed=None):
-    """match_curriculum's default value pass: V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can
-    change the matching of Eq. (hgg), and ``v_min`` elsewhere (``values_at_every_state``:
-    everywhere, the reference the reductions are tested against).  ``init_cost`` (N, K) is Eq.
-    (hgg_cost)'s weighted initial-state term; ``needed`` is how many rows of each target's column
-    the matching can use (K when every trajectory is one row; None: all).  The value term
-    -value_scale * V lies in [0, B], B = -value_scale * v_min, so every cost w_ij lies in
-    [lower_ij, lower_ij + B], lower_ij = init_cost_ij + min_t d_tj.  Three exact reductions:
+    """match_curriculum's default value pass: V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can change
+    the matching of Eq. (hgg), ``v_min`` elsewhere (``values_at_every_state``, the reference, values
+    everywhere).  ``init_cost`` (N, K) is Eq. (hgg_cost)'s weighted initial-state term; ``needed`` is
+    how many rows of each target's column the matching can use (K when every trajectory is one row;
+    None: all).  The value term -value_scale * V lies in [0, B], B = -value_scale * v_min, so w_ij
+    lies in [lower_ij, lower_ij + B], lower_ij = init_cost_ij + min_t d_tj.  Three exact reductions:
 
-    * V depends on t only through phi_f(s_t) (through ``value_fn.goal_of(s_t)`` where a value
-      function reads more of the state): a run of states with the same goal coordinates (a
-      block or a door that did not move) is valued once.
-    * An optimal matching gives target j one of its ``needed`` cheapest rows: with a dearer one,
-      one of those would be free, and moving j to it would lower the total.  A pair whose lower
-      bound exceeds an upper bound on that needed-th cheapest cost never enters the matching.
-      The bound starts at lower + B and tightens once each pair's closest state is valued.
-    * In a pair that can enter it, a state whose distance exceeds the smallest cost term found
-      so far can never be the argmin of min_t.
+    * V depends on t only through phi_f(s_t) (``value_fn.goal_of(s_t)`` where it reads more of the
+      state): a run of states with the same goal (a block or door that did not move) is valued once.
+    * An optimal matching gives target j one of its ``needed`` cheapest rows (else moving j to a free
+      one would lower the total): a pair whose lower bound exceeds an upper bound on that needed-th
+      cheapest cost never enters it.  The bound starts at lower + B and tightens once each pair's
+      closest state is valued.
+    * In a pair that can enter it, a state whose distance exceeds the smallest cost term found so
+      far is never the argmin of min_t.
 
-    Skipped states get ``v_min``, which can only raise costs that never enter the matching: the
-    total cost equals the full pass's, and so do the chosen (trajectory, t*) pairs when the
-    optimal matching is unique.  With sampled actions the skipped states still never enter the
-    matching, but a run of k equal goals now gets one estimate of V where the full pass drew k
-    and kept the most optimistic: unbiased instead of biased upwards, so costs are not
-    identical in distribution to the full pass's.  Returns the values (N, T) and the number of
-    states valued."""
+    Skipped states get ``v_min``, which raises only costs that never enter the matching: the total
+    cost equals the full pass's, and so do the chosen (trajectory, t*) pairs when the optimum is
+    unique.  With sampled actions, a run of k equal goals gets one estimate of V where the full pass
+    drew k and kept the most optimistic (unbiased instead of biased upwards), so costs are not
+    identical in distribution.  Returns the values (N, T) and the number of states valued."""
     n, t_max = mask.shape
     goals = getattr(value_fn, "goal_of", task.phi_f_of)(states)  # what V reads of s_t (phi_f, or all of it)
     new_goal = np.ones(mask.shape, dtype=bool)
