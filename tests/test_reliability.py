@@ -251,6 +251,9 @@ def test_signal_saves_the_model_and_closes_the_logs(tmp_path, sig, code):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # Ctrl-C reaches the run as from a terminal, even when the tests run as a background job
+        # (which starts with SIGINT ignored, and a run keeps a signal that started ignored so)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.time() + 120
     for line in proc.stdout:  # wait until the loop runs

@@ -201,6 +201,7 @@ def test_stop_signals_cover_a_closed_terminal_and_a_second_ctrl_c_stops_at_once(
     finally:
         stop.restore()
         signal.signal(signal.SIGHUP, inherited)
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal (not a background job)
     stop = run_bookkeeping.StopSignals()
     try:
         os.kill(os.getpid(), signal.SIGINT)
@@ -209,6 +210,7 @@ def test_stop_signals_cover_a_closed_terminal_and_a_second_ctrl_c_stops_at_once(
         assert stop.received == signal.SIGINT
     finally:
         stop.restore()
+        signal.signal(signal.SIGINT, inherited)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -265,6 +267,7 @@ def test_a_failed_resume_never_overwrites_the_saved_model(tmp_path, monkeypatch)
 
 
 def test_a_second_stop_signal_waits_for_the_checkpoint_being_written():
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal (not a background job)
     stop = run_bookkeeping.StopSignals()
     try:
         os.kill(os.getpid(), signal.SIGUSR1)  # a scheduler's warning, then its SIGTERM: no second stop
@@ -278,6 +281,7 @@ def test_a_second_stop_signal_waits_for_the_checkpoint_being_written():
         assert written
     finally:
         stop.restore()
+        signal.signal(signal.SIGINT, inherited)
 
 
 def test_a_signal_started_ignored_stays_ignored():
