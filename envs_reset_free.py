@@ -1460,7 +1460,7 @@ def _door_panels() -> tuple:
                 Shape("line", (hinge, tuple(_DOOR_GOAL_HANDLE[:2])), label="door, closed", colour="saddlebrown"),
                 Shape(
                     "line",
-                    (hinge, tuple(_door_handle_xy(-np.pi / 3))),
+                    (hinge, tuple(_DOOR_INIT_HANDLE[:2])),
                     label="door at the start",
                     colour="saddlebrown",
                     linestyle=":",

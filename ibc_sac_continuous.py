@@ -646,17 +646,21 @@ def next_mode(mode: str, succeeded: bool, use_auxiliary: bool, always_auxiliary:
 # ==== Evaluation: deterministic forward policy on the episodic eval env ===========================
 def evaluate(agent: SACAgent, eval_env, num_episodes, record=False):
     """The deployed policy's success rate and return over ``num_episodes`` episodes, and the frames of the first one."""
+
+    def policy(obs):
+        return agent.act(agent_input(obs), deterministic=True)
+
     successes, returns, frames = [], [], []
     for ep in range(num_episodes):
         obs, _ = eval_env.reset()
         ret, done, video = 0.0, False, record and ep == 0
         frames += [eval_env.render()] if video else []
         while not done:
-            obs, r, terminated, truncated, info = eval_env.step(agent.act(agent_input(obs), deterministic=True))
+            obs, r, terminated, truncated, info = eval_env.step(policy(obs))
             ret, done = ret + r, terminated or truncated
             frames += [eval_env.render()] if video else []
         if video:  # on past the end, so that a quick success is seen (the env is put back as it was)
-            frames += run_bookkeeping.video_tail(eval_env, lambda o: agent.act(agent_input(o), deterministic=True), obs)
+            frames += run_bookkeeping.video_tail(eval_env, policy, obs)
         successes.append(bool(info["is_success"]))
         returns.append(ret)
     return {"success_rate": float(np.mean(successes)), "return": float(np.mean(returns))}, frames

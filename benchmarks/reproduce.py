@@ -136,10 +136,10 @@ SWEEP_FLAGS = {
 BEFORE_FIRST_CHECKPOINT = (
     "eval.csv",
     "attempts.csv",
-    "curriculum.jsonl",
+    run_bookkeeping.CURRICULUM_LOG,
     "eval.csv.tmp",
     "attempts.csv.tmp",
-    "curriculum.jsonl.tmp",
+    run_bookkeeping.CURRICULUM_LOG + ".tmp",
     "run_config.json",
     "run_config.json.tmp",
     "run.lock",
