@@ -754,6 +754,8 @@ def plot(runs: list[Run], args: Args) -> None:
     os.makedirs(args.figures_dir, exist_ok=True)
     png = os.path.join(args.figures_dir, f"{args.figure}.png")
     md = png[:-4] + ".md"
+    if metric == "success_rate":
+        table += run_summaries(curves)
     table += plot_curriculum(runs, args)
     fig.savefig(png + ".tmp", dpi=120, format="png", bbox_inches="tight" if earl else None)
     with open(md + ".tmp", "w") as f:
@@ -761,6 +763,27 @@ def plot(runs: list[Run], args: Args) -> None:
     os.replace(png + ".tmp", png)
     os.replace(md + ".tmp", md)
     print(f"wrote {png} and {md}", flush=True)
+
+
+def run_summaries(curves: dict, threshold: float = 0.9) -> list:
+    """The table's lines on each run apart: how far it got, its first evaluation at or above
+    ``threshold``, how many of its evaluations from then on stayed there (a mean over seeds
+    hides a policy that falls back), its last evaluation, and the deployed-policy metric D(A)
+    at its last step (where the eval.csv has it)."""
+    lines = [
+        "\n## Each run\n",
+        f"| run | steps | first eval ≥ {threshold} | evals ≥ {threshold} from then on | last eval "
+        "| D(A) at the last step |",
+        "|---|---|---|---|---|---|",
+    ]
+    for run, c in curves.items():
+        success, steps = c["success_rate"], c["step"].astype(int)
+        above = np.flatnonzero(success >= threshold)
+        first = f"{steps[above[0]]:,}" if len(above) else "never"
+        held = f"{int(np.sum(success[above[0] :] >= threshold))} of {len(success) - above[0]}" if len(above) else "—"
+        metric = f"{c['deployed_policy_metric'][-1]:,.0f}" if "deployed_policy_metric" in c else "—"
+        lines.append(f"| `{run.name}` | {steps[-1]:,} | {first} | {held} | {success[-1]:.2f} | {metric} |")
+    return lines
 
 
 def curriculum_path(run: Run, args: Args) -> str:

@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 from helpers import ROOT
 
@@ -230,6 +231,24 @@ def test_torn_and_foreign_eval_rows_are_reported_and_skipped(tmp_path, capsys):
     assert [w.split(": ")[1] for w in warnings if w.startswith("warning:")] == [f"{path}:{i}" for i in (4, 5, 6)]
     table = (tmp_path / "figures" / "ablation.md").read_text()
     assert "| IBC | 0.25 [0.25, 0.25] (n=1) | 0.50 [0.50, 0.50] (n=1) | — |" in table  # good rows only
+
+
+def test_each_run_row_counts_the_evaluations_that_held_after_the_first_success():
+    runs = reproduce.main(
+        ["--figure", "ablation", "--scale", "cpu", "--env-ids", "PointUMaze", "--seeds", "1", "2", "--dry-run"]
+    )
+    steps = np.arange(0, 60, 10, dtype=float)
+    curves = {
+        runs[0]: {
+            "step": steps,
+            "success_rate": np.array([0, 0.5, 0.95, 0.1, 1.0, 0.3]),
+            "deployed_policy_metric": steps,
+        },
+        runs[1]: {"step": steps[:3], "success_rate": np.array([0, 0.2, 0.85])},  # never there, no D(A) column
+    }
+    lines = reproduce.run_summaries(curves)
+    assert lines[-2] == f"| `{runs[0].name}` | 50 | 20 | 2 of 4 | 0.30 | 50 |"
+    assert lines[-1] == f"| `{runs[1].name}` | 20 | never | — | 0.85 | — |"
 
 
 @pytest.mark.parametrize("source", ["runs", "from"])
