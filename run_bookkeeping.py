@@ -78,6 +78,7 @@ class RunFlags:
 # grow (the run is extended).
 RESUMABLE_CHANGES = {f.name for f in fields(RunFlags)} | {"total_timesteps"}
 PROGRESS_SECONDS = 30.0  # a progress line at least this often, whatever --log-frequency says
+ETA_WINDOW = 20  # progress lines the ETA's recent speed is measured over
 MAX_NAME = 200  # characters of a run or experiment name (file names end at 255)
 
 
@@ -408,7 +409,9 @@ class RunLog:
         self.curriculum_file = None
         self.total_timesteps = total_timesteps
         self.start_time = time.time()
-        self.last_log = (resume_step, self.start_time)  # the last progress line, for the recent SPS and ETA
+        # the last 20 progress lines (step, time), for the ETA from recent speed: a window of several
+        # log intervals spans evaluations and curriculum updates, so the ETA does not jump after each
+        self.recent_logs = collections.deque([(resume_step, self.start_time)], maxlen=ETA_WINDOW)
         self.recent_modes = collections.deque(maxlen=1000)  # 1 = auxiliary attempt (Fig. fb-ratio)
         self.recent_forward_success = collections.deque(maxlen=100)
         self.eval_success = float("nan")
@@ -429,7 +432,7 @@ class RunLog:
         self.eval_success = state["eval_success"]
         self.picture_interval = state["picture_interval"]
         self.start_time = time.time() - state["elapsed"]
-        self.last_log = (self.last_log[0], time.time())
+        self.recent_logs = collections.deque([(self.recent_logs[0][0], time.time())], maxlen=ETA_WINDOW)
 
     def auxiliary_ratio(self) -> float:
         return float(np.mean(self.recent_modes)) if self.recent_modes else 0.0
@@ -504,8 +507,9 @@ class RunLog:
                 for key, value in ls.items():
                     self.writer.add_scalar(f"losses/{m}_{key}", float(value), step)
         now = time.time()
-        recent_sps = (step - self.last_log[0]) / max(now - self.last_log[1], 1e-9)  # the ETA from recent speed
-        self.last_log = (step, now)
+        first_step, first_time = self.recent_logs[0]
+        recent_sps = (step - first_step) / max(now - first_time, 1e-9)
+        self.recent_logs.append((step, now))
         eta = format_duration((self.total_timesteps - step) / recent_sps) if recent_sps > 0 else "?"
         print(
             f"step {step:>9d}/{self.total_timesteps} | SPS {sps:5d} | ETA {eta} | "

@@ -328,3 +328,19 @@ def test_the_readme_snippet_loads_the_actor_and_acts(tmp_path, monkeypatch):
     exec(compile(snippet, "README.md", "exec"), namespace)
     action = namespace["action"]
     assert action.shape == (2,) and abs(action).max() <= 1.0
+
+
+def test_the_eta_comes_from_the_recent_window_so_one_slow_interval_does_not_swing_it(tmp_path, monkeypatch, capsys):
+    clock = [1000.0]
+    monkeypatch.setattr(run_bookkeeping.time, "time", lambda: clock[0])
+    args = ibc_sac_continuous.Args(env_id="PointUMaze")
+    log = run_bookkeeping.RunLog(args, str(tmp_path), 0, 100_000, ["success_rate"])
+    etas = []
+    for step in range(1000, 31_000, 1000):
+        clock[0] += 30.0 if step % 5000 == 0 else 10.0  # 1000 steps in 10 s; an evaluation every 5000 adds 20 s
+        log.progress(step, {}, terminal_only=True)
+        etas.append(capsys.readouterr().out.split("ETA ")[1].split(" |")[0])
+    log.close()
+    # over the window of 20 lines the speed is 1000 steps per 14 s: 70,000 steps left at 30k -> 16m20s
+    assert etas[-1] == run_bookkeeping.format_duration(70_000 * 14 / 1000)
+    assert len(set(etas[-6:])) == 6 and all(e.startswith("1") for e in etas[-6:])  # a steady count down
