@@ -87,7 +87,8 @@ class Args(run_bookkeeping.RunFlags):  # + the run's own flags: --run-name, --tr
     learning_starts: int = 10000
     """no gradient updates before this global step"""
     bf16: bool = False
-    """if toggled, run the network matmuls under bfloat16 autocast (fast on CPUs with AMX)"""
+    """if toggled, run the network matmuls under bfloat16 autocast (fast on GPUs and on CPUs with AMX or
+    avx512_bf16; emulated, many times slower, on CPUs without)"""
     fused_critic: bool = True
     """run the two classifiers as one batched ensemble: the same function, faster; --no-fused-critic: two plain MLPs"""
 

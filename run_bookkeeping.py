@@ -214,6 +214,8 @@ class Run:
         )
         if resumed_from:  # the line a resumed run's log and the tests look for
             print(f"resuming {self.dir} from step {self.resume_step} ({os.path.basename(resumed_from)})", flush=True)
+        if self.args.bf16 and device == "cpu" and cpu_lacks_bf16():
+            print(BF16_WITHOUT_HARDWARE, flush=True)
 
     # ---- the loop ---------------------------------------------------------------------------
     def steps(self):
@@ -570,6 +572,30 @@ def write_atomic(path: str, text: str) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(path + ".tmp", path)
+
+
+# On a CPU without bf16 matmul instructions torch emulates bfloat16, and --bf16 costs instead of
+# paying: on a 2-core AMD EPYC without them, IBC at the paper's sizes did 0.3 env steps/s with
+# --bf16 against 7-8 in fp32 (benchmarks/bench_speed.py, one torch thread).
+BF16_WITHOUT_HARDWARE = (
+    "warning: --bf16 on a CPU without bf16 instructions (no avx512_bf16, amx_bf16 or Arm bf16 in "
+    "/proc/cpuinfo): torch emulates bfloat16 there, and training runs many times slower than in fp32; drop --bf16"
+)
+
+
+def cpu_lacks_bf16(cpuinfo: str = "/proc/cpuinfo") -> bool:
+    """True where ``cpuinfo`` lists the CPU's flags and none is a bf16 matmul instruction (x86's
+    avx512_bf16 or amx_bf16, Arm's bf16); False where the flags cannot be read (macOS, Windows)."""
+    try:
+        with open(cpuinfo) as f:
+            lines = f.read().splitlines()
+    except OSError:
+        return False
+    flags = set()
+    for line in lines:
+        if line.startswith(("flags", "Features")) and ":" in line:  # x86, Arm
+            flags.update(line.split(":", 1)[1].split())
+    return bool(flags) and not flags & {"avx512_bf16", "amx_bf16", "bf16"}
 
 
 def format_duration(seconds: float) -> str:

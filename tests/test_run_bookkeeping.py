@@ -344,3 +344,31 @@ def test_the_eta_comes_from_the_recent_window_so_one_slow_interval_does_not_swin
     # over the window of 20 lines the speed is 1000 steps per 14 s: 70,000 steps left at 30k -> 16m20s
     assert etas[-1] == run_bookkeeping.format_duration(70_000 * 14 / 1000)
     assert len(set(etas[-6:])) == 6 and all(e.startswith("1") for e in etas[-6:])  # a steady count down
+
+
+@pytest.mark.parametrize(
+    "cpuinfo, lacks",
+    [
+        ("processor\t: 0\nflags\t\t: fpu sse2 avx2 avx512f\n", True),  # x86 without bf16: warn
+        ("flags\t\t: fpu avx512f avx512_bf16\n", False),
+        ("flags\t\t: fpu amx_tile amx_bf16\n", False),
+        ("Features\t: fp asimd sve bf16\n", False),  # Arm with bf16
+        ("Features\t: fp asimd\n", True),
+        ("processor\t: 0\n", False),  # no flags listed: unknown, no warning
+        (None, False),  # no /proc/cpuinfo (macOS, Windows): unknown
+    ],
+)
+def test_bf16_on_a_cpu_without_bf16_instructions_is_detected(tmp_path, cpuinfo, lacks):
+    path = tmp_path / "cpuinfo"
+    if cpuinfo is not None:
+        path.write_text(cpuinfo)
+    assert run_bookkeeping.cpu_lacks_bf16(str(path)) is lacks
+
+
+@pytest.mark.parametrize("lacks", [True, False])
+def test_a_bf16_run_on_such_a_cpu_says_so_at_start(tmp_path, monkeypatch, capsys, lacks):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(run_bookkeeping, "cpu_lacks_bf16", lambda: lacks)
+    train("bf16", 101, bf16=True, cuda=False)
+    out = capsys.readouterr().out
+    assert (run_bookkeeping.BF16_WITHOUT_HARDWARE in out) is lacks
