@@ -574,6 +574,15 @@ def write_atomic(path: str, text: str) -> None:
     os.replace(path + ".tmp", path)
 
 
+def main_until_ctrl_c(main: Callable) -> None:
+    """Run a benchmark's main(): Ctrl-C ends it with one line and exit code 130, not a traceback."""
+    try:
+        main()
+    except KeyboardInterrupt:
+        print("interrupted by signal 2 (Ctrl-C): stopped", file=sys.stderr)
+        sys.exit(130)
+
+
 # On a CPU without bf16 matmul instructions torch emulates bfloat16, and --bf16 costs instead of
 # paying: on a 2-core AMD EPYC without them, IBC at the paper's sizes did 0.3 env steps/s with
 # --bf16 against 7-8 in fp32 (benchmarks/bench_speed.py, one torch thread).

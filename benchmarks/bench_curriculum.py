@@ -22,6 +22,7 @@ import torch
 
 import envs_reset_free
 import ibc_sac_continuous
+import run_bookkeeping
 
 
 def moving_pool(env_id, size, distinct, rng):
@@ -140,4 +141,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    run_bookkeeping.main_until_ctrl_c(main)

@@ -18,6 +18,7 @@ import torch
 
 import envs_reset_free
 import ibc_sac_continuous
+import run_bookkeeping
 from benchmarks.bench_speed import random_batch, updates_per_second
 
 
@@ -74,4 +75,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    run_bookkeeping.main_until_ctrl_c(main)

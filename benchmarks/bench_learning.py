@@ -93,4 +93,6 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    import run_bookkeeping
+
+    run_bookkeeping.main_until_ctrl_c(main)  # Ctrl-C also reaches the runs, which checkpoint and stop

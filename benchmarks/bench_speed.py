@@ -24,6 +24,7 @@ import contextlib
 import io
 import math
 import os
+import sys
 import tempfile
 import time
 
@@ -35,6 +36,7 @@ import torch.nn.functional as F
 import envs_reset_free
 import ibc_c_learning
 import ibc_sac_continuous
+import run_bookkeeping
 
 
 class TextbookSACAgent:
@@ -148,7 +150,11 @@ def run(name, extra, a, module=ibc_sac_continuous):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     with contextlib.redirect_stdout(io.StringIO()):  # the run's own progress lines would bury the figures
-        run_dir = module.train(args)["run_dir"]
+        result = module.train(args)
+    if result["stopped_by"]:  # Ctrl-C (or SIGTERM) stopped the run after a step: stop the benchmark too
+        print(f"interrupted by signal {result['stopped_by']} while timing {name}: stopped", file=sys.stderr)
+        sys.exit(128 + result["stopped_by"])
+    run_dir = result["run_dir"]
     events = EventAccumulator(run_dir, size_guidance={"scalars": 0})
     events.Reload()
     points = [e for e in events.Scalars("charts/SPS") if e.step >= a.learning_starts]
@@ -227,4 +233,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    run_bookkeeping.main_until_ctrl_c(main)

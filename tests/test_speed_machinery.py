@@ -316,3 +316,20 @@ def test_no_fused_critic_trains(s, tmp_path, monkeypatch):
     losses = [v for tag, points in scalars.items() if tag.startswith("losses/") for _, v in points]
     assert losses and np.isfinite(losses).all()
     assert scalars.get("curriculum/valued_fraction"), "the value pass ran"
+
+
+def test_a_run_stopped_by_ctrl_c_stops_bench_speed_instead_of_printing_a_partial_figure(capsys):
+    from benchmarks import bench_speed
+
+    class Stopped:  # a script whose run was stopped by SIGINT after a step, as train() reports it
+        Args = ibc_sac_continuous.Args
+
+        @staticmethod
+        def train(args):
+            return {"run_dir": "nowhere", "stopped_by": 2}
+
+    a = SimpleNamespace(env_id="PointUMaze", learning_starts=100, steps=100, seed=1)
+    with pytest.raises(SystemExit) as exit_info:
+        bench_speed.run("naive", {}, a, module=Stopped)
+    assert exit_info.value.code == 130
+    assert "interrupted by signal 2 while timing naive: stopped" in capsys.readouterr().err
