@@ -87,8 +87,7 @@ class Args(run_bookkeeping.RunFlags):  # + the run's own flags: --run-name, --tr
     learning_starts: int = 10000
     """no gradient updates before this global step"""
     bf16: bool = False
-    """if toggled, run the network matmuls under bfloat16 autocast (fast on GPUs and on CPUs with AMX or
-    avx512_bf16; emulated, many times slower, on CPUs without)"""
+    """if toggled, bfloat16 autocast for the matmuls (fast with AMX/avx512_bf16 or a GPU, far slower without)"""
     fused_critic: bool = True
     """run the two classifiers as one batched ensemble: the same function, faster; --no-fused-critic: two plain MLPs"""
 

@@ -92,8 +92,7 @@ class Args(run_bookkeeping.RunFlags):  # + the run's own flags: --run-name, --tr
     her_future_k: int = 4
     """HER 'future' ratio k: a fraction k/(k+1) of every batch is relabelled"""
     bf16: bool = False
-    """if toggled, run the network matmuls under bfloat16 autocast (fast on GPUs and on CPUs with AMX or
-    avx512_bf16; emulated, many times slower, on CPUs without)"""
+    """if toggled, bfloat16 autocast for the matmuls (fast with AMX/avx512_bf16 or a GPU, far slower without)"""
     fused_critic: bool = True
     """run the two Q heads as one batched ensemble: the same function, faster; --no-fused-critic: two plain MLPs"""
 
