@@ -882,7 +882,9 @@ def _maze_xml() -> str:
   <option timestep="0.02" integrator="RK4"/>
   <visual><global offwidth="{RENDER_SIZE}" offheight="{RENDER_SIZE}"/></visual>
   <worldbody>
-    <light pos="4 4 30" dir="0 0 -1" directional="true"/>
+    <!-- no shadow: seen from straight above it hides under each body anyway, and software
+         rendering (EGL on a CPU) draws a frame four times faster without the shadow pass -->
+    <light pos="4 4 30" dir="0 0 -1" directional="true" castshadow="false"/>
     <geom name="floor" type="plane" pos="4 4 0" size="12 12 0.1" rgba="0.9 0.9 0.9 1"/>
     {walls}
     <site name="goal" pos="0 8 0.5" size="0.6" rgba="0 0.8 0 0.5"/>
@@ -1048,7 +1050,7 @@ def _tabletop_xml() -> str:
 <mujoco model="tabletop_manipulation">
   <visual><global offwidth="{RENDER_SIZE}" offheight="{RENDER_SIZE}"/></visual>
   <worldbody>
-    <light pos="0 0 20" dir="0 0 -1" directional="true"/>
+    <light pos="0 0 20" dir="0 0 -1" directional="true" castshadow="false"/>  <!-- as the maze's -->
     <geom type="plane" size="3.8 3.8 0.1" rgba="0.85 0.8 0.7 1" contype="0" conaffinity="0"/>
     {walls}
     {pads}

@@ -60,10 +60,12 @@ def test_smoke_every_env(tmp_path, env_id, curriculum):
         (["--w-clipping", "0"], "--w-clipping must be positive"),
     ],
 )
-@pytest.mark.slow
-def test_bad_flags(tmp_path, extra, message):
-    res = run_script(SCRIPT, extra, cwd=tmp_path, timeout=60)
-    assert res.returncode == 2 and message in res.stderr
+def test_bad_flags(tmp_path, monkeypatch, capsys, extra, message):
+    monkeypatch.chdir(tmp_path)  # in-process, as the SAC script's bad-flag test
+    with pytest.raises(SystemExit) as exit_info:
+        ibc_c_learning.main(extra)
+    assert exit_info.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists(), "no work before the check"
 
 
 def test_critic_loss_equals_the_formula_on_a_hand_computed_batch():

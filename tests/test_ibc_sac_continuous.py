@@ -133,11 +133,14 @@ def test_capture_video_and_save_model(tmp_path):
         (["--gamma", "1.5"], "--gamma must be in (0, 1)"),
     ],
 )
-@pytest.mark.slow
-def test_bad_flags_exit_2_with_a_clear_line(tmp_path, extra, message):
-    res = run_script(SCRIPT, extra, cwd=tmp_path, timeout=60)
-    assert res.returncode == 2
-    assert message in res.stderr
+def test_bad_flags_exit_2_with_a_clear_line(tmp_path, monkeypatch, capsys, extra, message):
+    # in-process: main() is what the command line runs (a subprocess would mostly time the imports;
+    # test_reliability runs one bad command line as a subprocess, for its exit code and output)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        ibc_sac_continuous.main(extra)
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
     assert not (tmp_path / "runs").exists(), "no work before the check"
 
 

@@ -54,14 +54,12 @@ def test_bad_variant_is_refused(capsys):
     assert e.value.code == 2 and "unknown variant 'bogus'" in capsys.readouterr().err
 
 
-def check_sweep(tmp_path, executor_flags):
+def check_sweep(tmp_path, executor_flags, env_ids=("PointUMaze", "TabletopManipulation"), variants=("ibc", "naive")):
     argv = [
         "--env-ids",
-        "PointUMaze",
-        "TabletopManipulation",
+        *env_ids,
         "--variants",
-        "ibc",
-        "naive",
+        *variants,
         "--seeds",
         "1",
         "2",
@@ -74,24 +72,24 @@ def check_sweep(tmp_path, executor_flags):
         str(tmp_path / "figures"),
     ]
     runs = reproduce.main(argv + executor_flags)
-    assert len(runs) == 8
+    assert len(runs) == len(env_ids) * len(variants) * 2
     for r in runs:
         with open(tmp_path / "runs" / r.name / "eval.csv") as f:
             rows = list(csv.DictReader(f))
         assert int(rows[-1]["step"]) == 150
     assert all(reproduce.is_finished(r, str(tmp_path / "runs")) for r in runs)
-    reproduce.main(argv + ["--plot"])
-    assert (tmp_path / "figures" / "ablation.png").stat().st_size > 10_000
-    table = (tmp_path / "figures" / "ablation.md").read_text()
-    assert "## PointUMaze" in table and "## TabletopManipulation" in table and "(n=2)" in table
-    reproduce.main(argv + ["--plot", "--figure", "auxiliary-ratio"])  # the same runs, the other metric
-    assert "Auxiliary attempt ratio" in (tmp_path / "figures" / "auxiliary-ratio.md").read_text()
     return argv
 
 
 @pytest.mark.slow
 def test_local_sweep_end_to_end_and_a_rerun_skips_finished_runs(tmp_path, capsys):
     argv = check_sweep(tmp_path, ["--workers", "2"])
+    reproduce.main(argv + ["--plot"])
+    assert (tmp_path / "figures" / "ablation.png").stat().st_size > 10_000
+    table = (tmp_path / "figures" / "ablation.md").read_text()
+    assert "## PointUMaze" in table and "## TabletopManipulation" in table and "(n=2)" in table
+    reproduce.main(argv + ["--plot", "--figure", "auxiliary-ratio"])  # the same runs, the other metric
+    assert "Auxiliary attempt ratio" in (tmp_path / "figures" / "auxiliary-ratio.md").read_text()
     capsys.readouterr()
     reproduce.main(argv)
     assert "8 runs, 8 already finished, 0 to run" in capsys.readouterr().out
@@ -100,7 +98,10 @@ def test_local_sweep_end_to_end_and_a_rerun_skips_finished_runs(tmp_path, capsys
 @pytest.mark.slow
 def test_submitit_sweep_with_its_local_executor(tmp_path):
     pytest.importorskip("submitit")
-    check_sweep(tmp_path, ["--executor", "slurm", "--slurm-cluster", "local", "--timeout-min", "10"])
+    # two runs are enough to see submitit's executor start, run and finish them (the grid and the
+    # plots are the local sweep's test)
+    flags = ["--executor", "slurm", "--slurm-cluster", "local", "--timeout-min", "10"]
+    check_sweep(tmp_path, flags, env_ids=("PointUMaze",), variants=("ibc",))
     assert (tmp_path / "runs" / "_submitit").exists()
 
 
