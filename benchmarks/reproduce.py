@@ -172,6 +172,10 @@ PUBLISHED = {
 }
 PUBLISHED_SOURCES = "EARL = EARL benchmark (released numbers)\nRISC = RISC (released data)"
 EARL_MARKS = (250_000, 500_000, 1_000_000)  # the steps of the 'earl' table
+# A deployed policy's success swings between 0 and 1 from one evaluation to the next on these
+# tasks, so the 'earl' table also gives each run's mean over the evaluations in the last
+# EARL_WINDOW steps up to each mark (10 evaluations at the campaign's 5000-step frequency)
+EARL_WINDOW = 50_000
 
 
 @dataclass
@@ -695,7 +699,8 @@ def plot(runs: list[Run], args: Args) -> None:
     if earl:
         table.append(
             f"{label.capitalize()}, mean over seeds [min–max over seeds] (n = seeds with data at that "
-            "step); then the deployed-policy success rates published at 1,000,000 steps, means over 5 "
+            f"step), at the step and as each run's mean over its evaluations in the last {EARL_WINDOW:,} "
+            "steps up to it; then the deployed-policy success rates published at 1,000,000 steps, means over 5 "
             "seeds from the EARL benchmark's released numbers and RISC's released data (a range spans the "
             "two sources' means; those baselines used their own network sizes and settings).\n"
         )
@@ -734,6 +739,16 @@ def plot(runs: list[Run], args: Args) -> None:
                     mu, low, high = bootstrap_ci(vals)
                     cells.append(f"{mu:.2f} [{low:.2f}, {high:.2f}] (n={len(vals)})")
             table.append(f"| {VARIANT_LABELS[variant]} | " + " | ".join(cells) + " |")
+            if earl:
+                cells = []
+                for m in marks:
+                    window = [c[metric][(c["step"] > m - EARL_WINDOW) & (c["step"] <= m)] for c in cs]
+                    vals = np.array([w.mean() for w, c in zip(window, cs) if c["step"][-1] >= m and len(w)])
+                    cells.append(
+                        f"{np.mean(vals):.2f} [{vals.min():.2f}–{vals.max():.2f}] (n={len(vals)})" if len(vals) else "—"
+                    )
+                label_w = f"{VARIANT_LABELS[variant]}, mean of the last {EARL_WINDOW // 1000}k steps' evals"
+                table.append(f"| {label_w} | " + " | ".join(cells) + " |")
         if earl:
             draw_published(ax, env_id, x_max)
             for method, sources, by_step in PUBLISHED.get(env_id, []):

@@ -317,11 +317,13 @@ def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_step
 
     evals = tmp_path / "eval"
     evals.mkdir()
-    success = {1: (0, 0.2, 0.4, 0.6), 2: (0, 0.4, 0.6, 1.0)}  # at 0, 250k, 500k and 1M steps
+    # at 0, 250k, 480k, 500k and 1M steps: the window up to 500k holds two evaluations
+    success = {1: (0, 0.2, 0.0, 0.4, 0.6), 2: (0, 0.4, 0.0, 0.6, 1.0)}
     for env_id in ("SawyerDoor", "TabletopManipulation"):
         for variant in ("ibc", "naive"):
             for seed, rates in success.items():
-                rows = "".join(f"{s},1.0,{r},-10,{s}\n" for s, r in zip((0, 250_000, 500_000, 1_000_000), rates))
+                steps = (0, 250_000, 480_000, 500_000, 1_000_000)
+                rows = "".join(f"{s},1.0,{r},-10,{s}\n" for s, r in zip(steps, rates))
                 (evals / f"{env_id}__{variant}__{scale}__s{seed}.csv").write_text(
                     "step,wall_seconds,success_rate,return,deployed_policy_metric\n" + rows
                 )
@@ -350,6 +352,9 @@ def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_step
     table = (tmp_path / "figures" / "earl.png").with_suffix(".md").read_text()
     assert "| variant | 250,000 steps | 500,000 steps | 1,000,000 steps |" in table
     assert table.count("| IBC | 0.30 [0.20–0.40] (n=2) | 0.50 [0.40–0.60] (n=2) | 0.80 [0.60–1.00] (n=2) |") == 2
+    # each run's mean over its evaluations in the last 50k steps: (0 + 0.4) / 2 and (0 + 0.6) / 2 at 500k
+    windowed = "| IBC, mean of the last 50k steps' evals | 0.30 [0.20–0.40] (n=2) | 0.25 [0.20–0.30] (n=2) |"
+    assert table.count(windowed + " 0.80 [0.60–1.00] (n=2) |") == 2
     for env_id, published in reproduce.PUBLISHED.items():
         section = table.split(f"## {env_id}\n")[1].split("## ")[0]
         assert section.index("| IBC |") < section.index("| published:")  # ours first, then the published rows
