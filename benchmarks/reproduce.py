@@ -34,7 +34,8 @@ dependency: ``pip install submitit``; one array job, requeued on preemption or t
 rate against env steps, mean over seeds with a 95 % bootstrap band, one panel per env) and
 ``<figures-dir>/<figure>.md`` (mean and 95 % CI at fixed fractions of the budget).  The 'earl'
 figure also draws the success rates other groups published on its two tasks, and its table gives
-the mean and range over seeds at 250k, 500k and 1M steps, then the published values.  Where runs
+the mean and range over seeds at 250k, 500k and 1M steps (the evaluation at the step, and each
+run's mean over the last 50k steps of evaluations), then the published values.  Where runs
 have a ``curriculum.jsonl`` (with ``--from DIR``, ``DIR/<run-name>_curriculum.jsonl``), it also
 writes ``<figures-dir>/<figure>_curriculum.png``: per env, one run's curriculum goals at four moments
 over the task's geometry and their distances to the targets over the run (``plot_curriculum``).
