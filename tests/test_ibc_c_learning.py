@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from helpers import TINY, read_events, read_scalars, run_script
+from helpers import TINY, read_events, read_scalars, refuse_training, run_script
 
 import envs_reset_free
 import ibc_c_learning
@@ -62,6 +62,7 @@ def test_smoke_every_env(tmp_path, env_id, curriculum):
 )
 def test_bad_flags(tmp_path, monkeypatch, capsys, extra, message):
     monkeypatch.chdir(tmp_path)  # in-process, as the SAC script's bad-flag test
+    refuse_training(monkeypatch, ibc_c_learning)
     with pytest.raises(SystemExit) as exit_info:
         ibc_c_learning.main(extra)
     assert exit_info.value.code == 2 and message in capsys.readouterr().err

@@ -7,7 +7,15 @@ import os
 import numpy as np
 import pytest
 import torch
-from helpers import TINY, read_attempts, read_events, read_scalars, run_script, without_curriculum_flags
+from helpers import (
+    TINY,
+    read_attempts,
+    read_events,
+    read_scalars,
+    refuse_training,
+    run_script,
+    without_curriculum_flags,
+)
 
 import envs_reset_free
 import ibc_sac_continuous
@@ -137,6 +145,7 @@ def test_bad_flags_exit_2_with_a_clear_line(tmp_path, monkeypatch, capsys, extra
     # in-process: main() is what the command line runs (a subprocess would mostly time the imports;
     # test_reliability runs one bad command line as a subprocess, for its exit code and output)
     monkeypatch.chdir(tmp_path)
+    refuse_training(monkeypatch, ibc_sac_continuous)
     with pytest.raises(SystemExit) as exit_info:
         ibc_sac_continuous.main(extra)
     assert exit_info.value.code == 2

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import ROOT, TINY, read_attempts, read_events, run_script
+from helpers import ROOT, TINY, read_attempts, read_events, refuse_training, run_script
 
 import envs_reset_free
 import ibc_c_learning
@@ -129,6 +129,7 @@ C_ONLY = [(["--w-clipping", "inf"], "--w-clipping must be finite")]
 def test_bad_flag_is_refused_before_anything_is_written(tmp_path, monkeypatch, capsys, script, extra, message):
     """In-process (the same main() as the command line; a subprocess per case would cost a torch import)."""
     monkeypatch.chdir(tmp_path)
+    refuse_training(monkeypatch, MODULES[script])
     with pytest.raises(SystemExit) as exit_info:
         MODULES[script].main(["--env-id", "FetchReach"] + extra)
     err = capsys.readouterr().err

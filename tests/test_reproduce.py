@@ -317,16 +317,22 @@ def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_step
 
     evals = tmp_path / "eval"
     evals.mkdir()
-    # at 0, 250k, 480k, 500k and 1M steps: the window up to 500k holds two evaluations
-    success = {1: (0, 0.2, 0.0, 0.4, 0.6), 2: (0, 0.4, 0.0, 0.6, 1.0)}
+    # seeds 1 and 2: the 50k window up to 500k holds 480k and 500k, not 450k (its lower edge)
+    steps = (0, 250_000, 450_000, 480_000, 500_000, 1_000_000)
+    success = {1: (0, 0.2, 1.0, 0.0, 0.4, 0.6), 2: (0, 0.4, 1.0, 0.0, 0.6, 1.0)}
+
+    def write(name, steps, rates):
+        rows = "".join(f"{s},1.0,{r},-10,{s}\n" for s, r in zip(steps, rates))
+        (evals / f"{name}.csv").write_text("step,wall_seconds,success_rate,return,deployed_policy_metric\n" + rows)
+
     for env_id in ("SawyerDoor", "TabletopManipulation"):
         for variant in ("ibc", "naive"):
             for seed, rates in success.items():
-                steps = (0, 250_000, 480_000, 500_000, 1_000_000)
-                rows = "".join(f"{s},1.0,{r},-10,{s}\n" for s, r in zip(steps, rates))
-                (evals / f"{env_id}__{variant}__{scale}__s{seed}.csv").write_text(
-                    "step,wall_seconds,success_rate,return,deployed_policy_metric\n" + rows
-                )
+                write(f"{env_id}__{variant}__{scale}__s{seed}", steps, rates)
+    # naive seed 3 counts in no 500k window: the door's stopped at 480k, Tabletop's has no
+    # evaluation between 250k and 1M
+    write(f"SawyerDoor__naive__{scale}__s3", (0, 250_000, 480_000), (0, 1.0, 1.0))
+    write(f"TabletopManipulation__naive__{scale}__s3", (0, 250_000, 1_000_000), (0, 1.0, 1.0))
     saved = []
     savefig = matplotlib.figure.Figure.savefig
     monkeypatch.setattr(
@@ -341,6 +347,7 @@ def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_step
             "--seeds",
             "1",
             "2",
+            "3",
             "--plot",
             "--from",
             str(evals),
@@ -355,6 +362,12 @@ def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_step
     # each run's mean over its evaluations in the last 50k steps: (0 + 0.4) / 2 and (0 + 0.6) / 2 at 500k
     windowed = "| IBC, mean of the last 50k steps' evals | 0.30 [0.20–0.40] (n=2) | 0.25 [0.20–0.30] (n=2) |"
     assert table.count(windowed + " 0.80 [0.60–1.00] (n=2) |") == 2
+    for env_id in ("SawyerDoor", "TabletopManipulation"):
+        section = table.split(f"## {env_id}\n")[1].split("## ")[0]
+        (row,) = [
+            line for line in section.splitlines() if line.startswith("| w/o bidirectional & auxiliary (naive), mean")
+        ]
+        assert row.split(" | ")[1:3] == ["0.53 [0.20–1.00] (n=3)", "0.25 [0.20–0.30] (n=2)"], row
     for env_id, published in reproduce.PUBLISHED.items():
         section = table.split(f"## {env_id}\n")[1].split("## ")[0]
         assert section.index("| IBC |") < section.index("| published:")  # ours first, then the published rows
