@@ -816,8 +816,8 @@ def curriculum_moments(n: int) -> list:
 
 
 def plot_curriculum(runs: list[Run], args: Args) -> list:
-    """The paper-style curriculum figure ``<figures-dir>/<figure>_curriculum.png``: for each env,
-    the first of its runs (in the grid's order) that has a curriculum log, its goals at four
+    """The paper-style curriculum figure ``<figures-dir>/<figure>_curriculum.png``: for each env
+    and variant, the first of its runs (in the grid's order) that has a curriculum log, its goals at four
     moments side by side over the task's geometry (run_bookkeeping.draw_curriculum, the panels
     of tensorboard's curriculum/goals), and the normalised distances of its goals to their
     targets over the run.  Returns the lines it adds to the figure's table ([] and a note when no
@@ -825,12 +825,12 @@ def plot_curriculum(runs: list[Run], args: Args) -> list:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    chosen = {}  # env id -> (run, records)
+    chosen = {}  # (env id, variant) -> (run, records): one seed of each variant, so that they compare
     for run in runs:
-        if run.env_id not in chosen:
+        if (run.env_id, run.variant) not in chosen:
             records = run_bookkeeping.read_curriculum_log(curriculum_path(run, args))
             if records:
-                chosen[run.env_id] = (run, records)
+                chosen[run.env_id, run.variant] = (run, records)
     if not chosen:
         where = (
             f"{args.from_dir}/<run-name>_curriculum.jsonl"
@@ -840,21 +840,23 @@ def plot_curriculum(runs: list[Run], args: Args) -> list:
         print(f"no curriculum figure: none of the {len(runs)} runs has a curriculum log in {where}", flush=True)
         return []
     columns = 4
-    rows = [(env_id, panel) for env_id in chosen for panel in envs_reset_free.get_task(env_id).curriculum_panels]
+    rows = [(env_id, panel) for env_id, _ in chosen for panel in envs_reset_free.get_task(env_id).curriculum_panels]
+    several = len({env_id for env_id, _ in chosen}) < len(chosen)  # some env shows more than one variant
     legend_rows = 3  # the figure's legend: every label of the geometry and the goals, 6 a row
     height = 2.45 * len(rows) + 0.3 + 0.16 * legend_rows
     fig = Figure(figsize=(2.3 * columns + 3.4, height), dpi=120)
     canvas = FigureCanvasAgg(fig)
     grid = fig.add_gridspec(len(rows), columns + 1, width_ratios=[1] * columns + [1.5], hspace=0.45, wspace=0.3)
     pairs, lines, row = [], ["\n## Curriculum\n"], 0
-    for env_id, (run, records) in chosen.items():
+    for (env_id, variant), (run, records) in chosen.items():
         task = envs_reset_free.get_task(env_id)
+        name = f"{env_id}, {VARIANT_LABELS[variant]}" if several else env_id
         moments = curriculum_moments(len(records))
         for p, panel in enumerate(task.curriculum_panels):
             for c, i in enumerate(moments):
                 ax = fig.add_subplot(grid[row + p, c])
                 step = records[i]["step"]
-                title = f"{env_id}, step {step:,}\n{panel.title}" if p == 0 else panel.title
+                title = f"{name}, step {step:,}\n{panel.title}" if p == 0 else panel.title
                 pairs += run_bookkeeping.draw_curriculum(ax, panel, records[i], marker_size=9.0, title=title)
                 if c:
                     ax.set_ylabel("")
@@ -881,7 +883,7 @@ def plot_curriculum(runs: list[Run], args: Args) -> list:
         row += len(task.curriculum_panels)
         shown = ", ".join(f"{records[i]['step']:,}" for i in moments)
         lines.append(
-            f"- {env_id}: `{run.name}`, {len(records)} curriculum updates; goals at steps {shown}; "
+            f"- {name}: `{run.name}`, {len(records)} curriculum updates; goals at steps {shown}; "
             f"mean normalised forward distance {np.nanmean(fwd[0]):.3f} at the first update, "
             f"{np.nanmean(fwd[-1]):.3f} at the last"
         )

@@ -274,6 +274,17 @@ def test_reproduce_draws_the_curriculum_figure_from_the_logs(tmp_path, capsys, s
         assert "__s1" in line and "6 curriculum updates" in line and "1,000, 3,000, 5,000, 6,000" in line
 
 
+def test_the_curriculum_figure_shows_one_seed_of_each_variant(tmp_path, capsys):
+    argv = ["--figure", "c-study", "--variants", "ibc", "ibc-c0.3", "--seeds", "1", "2", "--scale", "cpu"]
+    argv += ["--runs-dir", str(tmp_path / "runs"), "--figures-dir", str(tmp_path / "figures")]
+    write_runs(tmp_path, argv, ["PointUMaze"])
+    reproduce.main(argv + ["--plot"])
+    table = (tmp_path / "figures" / "c-study.md").read_text()
+    lines = [x for x in table.splitlines() if x.startswith("- PointUMaze")]
+    assert [x.split("`")[1] for x in lines] == ["PointUMaze__ibc__cpu__s1", "PointUMaze__ibc-c0.3__cpu__s1"]
+    assert lines[0].startswith("- PointUMaze, IBC: ") and lines[1].startswith("- PointUMaze, IBC, c = 0.3: ")
+
+
 def test_reproduce_without_curriculum_logs_says_so_and_draws_none(tmp_path, capsys):
     argv = ["--env-ids", "PointUMaze", "--variants", "ibc", "naive", "--seeds", "1", "--scale", "cpu"]
     argv += ["--runs-dir", str(tmp_path / "runs"), "--figures-dir", str(tmp_path / "figures")]
