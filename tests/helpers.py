@@ -64,14 +64,6 @@ def without_curriculum_flags(flags):
     return out
 
 
-def refuse_training(monkeypatch, module):
-    """For in-process bad-flag tests: were the flags accepted by mistake, the test fails at once
-    instead of training a full run inside the test process."""
-    import pytest
-
-    monkeypatch.setattr(module, "train", lambda *a, **k: pytest.fail("the flags were accepted: training started"))
-
-
 def run_script(script, args, cwd, timeout=300):
     env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=ROOT)
     return subprocess.run(

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from helpers import TINY, read_events, read_scalars, refuse_training, run_script
+from helpers import TINY, read_events, read_scalars, run_script
 
 import envs_reset_free
 import ibc_c_learning
@@ -49,24 +49,6 @@ def test_smoke_every_env(tmp_path, env_id, curriculum):
         assert CURRICULUM_TAGS <= set(scalars) and "curriculum/goals" in images
     else:
         assert not CURRICULUM_TAGS & set(scalars)
-
-
-@pytest.mark.parametrize(
-    "extra, message",
-    [
-        (["--oracle", "--curriculum"], "--oracle trains on the evaluation goals"),
-        (["--relabel-next-prob", "1.0"], "--relabel-next-prob must be in (0, 1)"),
-        (["--env-id", "Door"], "unknown env id 'Door'"),
-        (["--w-clipping", "0"], "--w-clipping must be positive"),
-    ],
-)
-def test_bad_flags(tmp_path, monkeypatch, capsys, extra, message):
-    monkeypatch.chdir(tmp_path)  # in-process, as the SAC script's bad-flag test
-    refuse_training(monkeypatch, ibc_c_learning)
-    with pytest.raises(SystemExit) as exit_info:
-        ibc_c_learning.main(extra)
-    assert exit_info.value.code == 2 and message in capsys.readouterr().err
-    assert not (tmp_path / "runs").exists(), "no work before the check"
 
 
 def test_critic_loss_equals_the_formula_on_a_hand_computed_batch():

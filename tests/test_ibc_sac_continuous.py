@@ -7,15 +7,7 @@ import os
 import numpy as np
 import pytest
 import torch
-from helpers import (
-    TINY,
-    read_attempts,
-    read_events,
-    read_scalars,
-    refuse_training,
-    run_script,
-    without_curriculum_flags,
-)
+from helpers import TINY, read_attempts, read_events, read_scalars, run_script, without_curriculum_flags
 
 import envs_reset_free
 import ibc_sac_continuous
@@ -127,30 +119,6 @@ def test_capture_video_and_save_model(tmp_path):
     ckpt = torch.load(models[0], weights_only=True)
     assert set(ckpt) == {"forward", "auxiliary", "args"}
     assert ckpt["args"]["env_id"] == "PointUMaze"
-
-
-@pytest.mark.parametrize(
-    "extra, message",
-    [
-        (["--env-id", "FetchSlide"], "unknown env id 'FetchSlide'; valid ids: FetchPush"),
-        (["--batch-size", "-3"], "--batch-size must be positive, got -3"),
-        (["--batch-size", "64", "--buffer-size", "32"], "--batch-size 64 is larger than --buffer-size 32"),
-        (["--always-auxiliary", "--no-auxiliary"], "--always-auxiliary contradicts --no-auxiliary"),
-        (["--oracle", "--always-auxiliary"], "--oracle trains one agent episodically"),
-        (["--num-curriculum-goals", "60", "--curriculum-pool-size", "50"], "exceeds --curriculum-pool-size"),
-        (["--gamma", "1.5"], "--gamma must be in (0, 1)"),
-    ],
-)
-def test_bad_flags_exit_2_with_a_clear_line(tmp_path, monkeypatch, capsys, extra, message):
-    # in-process: main() is what the command line runs (a subprocess would mostly time the imports;
-    # test_reliability runs one bad command line as a subprocess, for its exit code and output)
-    monkeypatch.chdir(tmp_path)
-    refuse_training(monkeypatch, ibc_sac_continuous)
-    with pytest.raises(SystemExit) as exit_info:
-        ibc_sac_continuous.main(extra)
-    assert exit_info.value.code == 2
-    assert message in capsys.readouterr().err
-    assert not (tmp_path / "runs").exists(), "no work before the check"
 
 
 @pytest.mark.slow

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import ROOT, TINY, read_attempts, read_events, refuse_training, run_script
+from helpers import ROOT, TINY, read_attempts, read_events, run_script
 
 import envs_reset_free
 import ibc_c_learning
@@ -116,8 +116,21 @@ SAC_ONLY = [
     (["--min-temperature", "nan"], "--min-temperature must be finite"),
     (["--temperature-lr", "inf"], "--temperature-lr must be finite"),
     (["--oracle", "--curriculum-c", "2"], "--oracle trains on the evaluation goals without a curriculum"),
+    (["--env-id", "FetchSlide"], "unknown env id 'FetchSlide'; valid ids: FetchPush"),  # the later --env-id wins
+    (["--batch-size", "-3"], "--batch-size must be positive, got -3"),
+    (["--batch-size", "64", "--buffer-size", "32"], "--batch-size 64 is larger than --buffer-size 32"),
+    (["--always-auxiliary", "--no-auxiliary"], "--always-auxiliary contradicts --no-auxiliary"),
+    (["--oracle", "--always-auxiliary"], "--oracle trains one agent episodically"),
+    (["--num-curriculum-goals", "60", "--curriculum-pool-size", "50"], "exceeds --curriculum-pool-size"),
+    (["--gamma", "1.5"], "--gamma must be in (0, 1)"),
 ]
-C_ONLY = [(["--w-clipping", "inf"], "--w-clipping must be finite")]
+C_ONLY = [
+    (["--w-clipping", "inf"], "--w-clipping must be finite"),
+    (["--oracle", "--curriculum"], "--oracle trains on the evaluation goals"),
+    (["--relabel-next-prob", "1.0"], "--relabel-next-prob must be in (0, 1)"),
+    (["--env-id", "Door"], "unknown env id 'Door'"),
+    (["--w-clipping", "0"], "--w-clipping must be positive"),
+]
 
 
 @pytest.mark.parametrize(
@@ -129,7 +142,10 @@ C_ONLY = [(["--w-clipping", "inf"], "--w-clipping must be finite")]
 def test_bad_flag_is_refused_before_anything_is_written(tmp_path, monkeypatch, capsys, script, extra, message):
     """In-process (the same main() as the command line; a subprocess per case would cost a torch import)."""
     monkeypatch.chdir(tmp_path)
-    refuse_training(monkeypatch, MODULES[script])
+    # were the flags accepted by mistake, fail at once instead of training a run in the test process
+    monkeypatch.setattr(
+        MODULES[script], "train", lambda *a, **k: pytest.fail("the flags were accepted: training started")
+    )
     with pytest.raises(SystemExit) as exit_info:
         MODULES[script].main(["--env-id", "FetchReach"] + extra)
     err = capsys.readouterr().err
