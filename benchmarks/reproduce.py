@@ -642,6 +642,11 @@ def fmt_range(low: float, high: float) -> str:
     return f"{low:.2f}" if low == high else f"{low:.2f}–{high:.2f}"
 
 
+def fmt_over_seeds(vals: np.ndarray) -> str:
+    """An 'earl' table cell: the mean over the seeds' values, their range and their number."""
+    return f"{np.mean(vals):.2f} [{vals.min():.2f}–{vals.max():.2f}] (n={len(vals)})" if len(vals) else "—"
+
+
 def draw_published(ax, env_id: str, x_max: float) -> None:
     """The published success rates of PUBLISHED as marks with bars over their range, side by side
     around 1M steps, and around 2M steps when the runs' axis reaches that far."""
@@ -735,7 +740,7 @@ def plot(runs: list[Run], args: Args) -> None:
                 if not len(vals):
                     cells.append("—")
                 elif earl:
-                    cells.append(f"{np.mean(vals):.2f} [{vals.min():.2f}–{vals.max():.2f}] (n={len(vals)})")
+                    cells.append(fmt_over_seeds(vals))
                 else:
                     mu, low, high = bootstrap_ci(vals)
                     cells.append(f"{mu:.2f} [{low:.2f}, {high:.2f}] (n={len(vals)})")
@@ -745,9 +750,7 @@ def plot(runs: list[Run], args: Args) -> None:
                 for m in marks:
                     window = [c[metric][(c["step"] > m - EARL_WINDOW) & (c["step"] <= m)] for c in cs]
                     vals = np.array([w.mean() for w, c in zip(window, cs) if c["step"][-1] >= m and len(w)])
-                    cells.append(
-                        f"{np.mean(vals):.2f} [{vals.min():.2f}–{vals.max():.2f}] (n={len(vals)})" if len(vals) else "—"
-                    )
+                    cells.append(fmt_over_seeds(vals))
                 label_w = f"{VARIANT_LABELS[variant]}, mean of the last {EARL_WINDOW // 1000}k steps' evals"
                 table.append(f"| {label_w} | " + " | ".join(cells) + " |")
         if earl:
