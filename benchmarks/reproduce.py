@@ -775,6 +775,7 @@ def plot(runs: list[Run], args: Args) -> None:
     md = png[:-4] + ".md"
     if metric == "success_rate":
         table += run_summaries(curves)
+    table += attempt_summaries(runs, args)
     table += plot_curriculum(runs, args)
     fig.savefig(png + ".tmp", dpi=120, format="png", bbox_inches="tight" if earl else None)
     with open(md + ".tmp", "w") as f:
@@ -803,6 +804,93 @@ def run_summaries(curves: dict, threshold: float = 0.9) -> list:
         metric = f"{c['deployed_policy_metric'][-1]:,.0f}" if "deployed_policy_metric" in c else "—"
         lines.append(f"| `{run.name}` | {steps[-1]:,} | {first} | {held} | {success[-1]:.2f} | {metric} |")
     return lines
+
+
+def attempts_path(run: Run, args: Args) -> str:
+    """Where a run's attempt log is: its own attempts.csv, or the copy kept under --from as
+    ``<run-name>.attempts.csv``."""
+    if args.from_dir:
+        return os.path.join(args.from_dir, f"{run.name}.attempts.csv")
+    return os.path.join(args.runs_dir, run.name, "attempts.csv")
+
+
+def read_attempts_csv(path: str) -> dict:
+    """An attempts.csv (step,mode,succeeded,length; one row per attempt, at the step it ended) as
+    arrays: ``step``, ``auxiliary`` (the auxiliary agent's attempt) and ``succeeded`` ({} if the
+    file does not exist or holds no attempt).  Rows that are no attempt row, and a torn last row,
+    are reported in one line each and skipped, as in read_eval_csv."""
+    if not os.path.exists(path):
+        return {}
+    with open(path, errors="replace") as f:
+        lines = f.read().split("\n")
+    if lines[0] != "step,mode,succeeded,length":
+        _report_row(path, 1, "not an attempts.csv header (step,mode,succeeded,length)")
+        return {}
+    rows = []
+    for i, line in enumerate(lines[1:-1], start=2):
+        fields = line.split(",")
+        if len(fields) == 4 and fields[1] in ("forward", "auxiliary") and fields[2] in ("0", "1"):
+            try:
+                rows.append((int(fields[0]), fields[1] == "auxiliary", fields[2] == "1"))
+                continue
+            except ValueError:
+                pass
+        _report_row(path, i, "not an attempt row (step,forward|auxiliary,0|1,length)")
+    if len(lines) > 1 and lines[-1]:
+        _report_row(path, len(lines), "a torn last row (no newline: its run was killed while writing it)")
+    if not rows:
+        return {}
+    step, auxiliary, succeeded = (np.array(col) for col in zip(*rows))
+    return {"step": step, "auxiliary": auxiliary, "succeeded": succeeded}
+
+
+def attempt_summaries(runs: list[Run], args: Args, bins: int = 10) -> list:
+    """The table's lines on the runs' attempts, from their attempts.csv: for each tenth of the
+    budget, the share of forward attempts that reached their goal, and the share of all attempts
+    that were the auxiliary agent's.  The switching rule runs the auxiliary agent only after a
+    failed forward attempt, so its share falls towards 0 as forward attempts succeed: the paper's
+    claim that the auxiliary agent fades out (Fig. fb-ratio).  [] when no run has an attempt log."""
+    logs = {r: read_attempts_csv(attempts_path(r, args)) for r in runs}
+    logs = {r: a for r, a in logs.items() if a}
+    if not logs:
+        return []
+    lines = [
+        "\n## Attempts\n",
+        "Per tenth of the budget (attempts by the step they ended): the share of forward attempts that "
+        "reached their goal / the share of attempts that were the auxiliary agent's.\n",
+    ]
+    for env_id in dict.fromkeys(r.env_id for r in logs):
+        budget = next(r.total_timesteps for r in logs if r.env_id == env_id)
+        width = -(-budget // bins)
+        edges = [k * width for k in range(bins + 1)]
+        lines += [
+            f"\n### {env_id}\n",
+            "| run | " + " | ".join(f"{fmt_steps(a)}–{fmt_steps(b)}" for a, b in zip(edges, edges[1:])) + " |",
+            "|---|" + "---|" * bins,
+        ]
+        for run, a in logs.items():
+            if run.env_id != env_id:
+                continue
+            cells = []
+            for low, high in zip(edges, edges[1:]):
+                inside = (a["step"] > low) & (a["step"] <= high)
+                if not inside.any():
+                    cells.append("—")
+                    continue
+                forward = inside & ~a["auxiliary"]
+                success = f"{a['succeeded'][forward].mean():.2f}" if forward.any() else "—"
+                reach = int(a["step"].max())  # a run cut short in this bin: say how far it got
+                until = f" (to {fmt_steps(reach)})" if reach < high - width // 10 else ""
+                cells.append(f"{success} / {a['auxiliary'][inside].mean():.2f}{until}")
+            lines.append(f"| `{run.name}` | " + " | ".join(cells) + " |")
+    return lines
+
+
+def fmt_steps(n: int) -> str:
+    """A step count to three digits: 0, 12.5k, 681k, 1M, 1.5M."""
+    if n >= 1_000_000:
+        return f"{n / 1e6:.3g}M"
+    return f"{n / 1e3:.3g}k" if n else "0"
 
 
 def curriculum_path(run: Run, args: Args) -> str:

@@ -252,6 +252,40 @@ def test_each_run_row_counts_the_evaluations_that_held_after_the_first_success()
     assert lines[-1] == f"| `{runs[1].name}` | 20 | never | — | 0.85 | — |"
 
 
+def test_the_attempts_table_gives_forward_success_and_auxiliary_share_per_tenth_of_the_budget(tmp_path, capsys):
+    runs = reproduce.main(
+        ["--figure", "earl", "--scale", "cpu", "--env-ids", "SawyerDoor", "--seeds", "1", "2", "3", "--dry-run"]
+    )
+    tenth = runs[0].total_timesteps // 10
+    args = reproduce.Args(from_dir=str(tmp_path))
+
+    def write(run, rows, tail=""):
+        text = "step,mode,succeeded,length\n" + "".join(f"{s},{m},{ok},200\n" for s, m, ok in rows) + tail
+        (tmp_path / f"{run.name}.attempts.csv").write_text(text)
+
+    # run 1, first tenth: 3 forward attempts (1 reached its goal) and 1 auxiliary one, the one that
+    # ended on the tenth's edge included; second tenth: forward only, both reached; then it stopped
+    # a third of the way into the third tenth, and its file has a foreign row and a torn last one
+    write(
+        runs[0],
+        [(200, "forward", 0), (400, "auxiliary", 1), (600, "forward", 1), (tenth, "forward", 0)]
+        + [(tenth + 200, "forward", 1), (2 * tenth, "forward", 1), (2 * tenth + tenth // 3, "forward", 0)]
+        + [(2 * tenth + tenth // 3 + 1, "sideways", 1)],
+        tail=f"{2 * tenth + tenth // 2},forw",
+    )
+    write(runs[1], [(tenth + 1, "auxiliary", 1)])  # only the auxiliary agent: no forward success to give
+    capsys.readouterr()
+    lines = reproduce.attempt_summaries(runs, args)  # run 3 has no attempt log: no row
+    warnings = [w for w in capsys.readouterr().err.splitlines() if w.startswith("warning:")]
+    path = tmp_path / f"{runs[0].name}.attempts.csv"
+    assert [w.split(": ")[1] for w in warnings] == [f"{path}:9", f"{path}:10"]
+    assert "| run | 0–100k | 100k–200k | 200k–300k | 300k–400k |" in lines[lines.index("\n### SawyerDoor\n") + 1]
+    first, second = lines[-2:]
+    assert first == f"| `{runs[0].name}` | 0.33 / 0.25 | 1.00 / 0.00 | 0.00 / 0.00 (to 233k) |" + " — |" * 7
+    assert second == f"| `{runs[1].name}` | — | — / 1.00 (to 100k) |" + " — |" * 8
+    assert reproduce.attempt_summaries(runs[2:], args) == []
+
+
 @pytest.mark.parametrize("source", ["runs", "from"])
 def test_plot_without_evaluations_refuses_and_keeps_the_figure(source, tmp_path, capsys):
     figures = tmp_path / "figures"
