@@ -1591,7 +1591,8 @@ TASKS = {
         attempt_length=100,
         hard_reset_horizon=200_000,
         # cpu budget: 1e6 steps is where the published EARL baselines are clearly apart; a 2x256 run
-        # does ~80-120 steps/s on one core, so it takes 2.5-3.5 hours
+        # does ~80-100 steps/s on one core of a 2-core CPU, 40-60 with a second run on the other
+        # core, so it takes 3-7 hours
         eval_horizon=200,
         total_timesteps=2_000_000,
         cpu_total_timesteps=1_000_000,
