@@ -358,6 +358,11 @@ class ResetFreeGoalEnv(gym.Env):
         where ``Task.train_on_target_goals``, else g_eval)."""
         if not self.episodic and self.train_goals is not None:
             return self.train_goals[self.np_random.integers(len(self.train_goals))].copy()
+        return self.sample_eval_goal()
+
+    def sample_eval_goal(self) -> np.ndarray:
+        """A forward goal from g_eval, the evaluation env's goal distribution, whatever the training
+        goals are (EARL's naive baseline trains towards these only)."""
         return np.asarray(self.core.sample_eval_goal(self.np_random), dtype=np.float64)
 
     def set_goal(self, goal, mode: str = "forward") -> dict:

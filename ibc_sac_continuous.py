@@ -124,6 +124,9 @@ class Args(run_bookkeeping.RunFlags):  # + the run's own flags: --run-name, --tr
     """use the auxiliary agent; --no-auxiliary (with --no-curriculum) is naive reset-free RL"""
     always_auxiliary: bool = False
     """activate the auxiliary agent after every forward attempt (FBRL), not only after failures"""
+    task_goals: Literal["train", "eval"] = "train"
+    """forward goals without the curriculum: 'train' the training env's goals (the task's target list on
+    PointUMaze, Tabletop and the door, g_eval on Fetch; the paper's naive RL), 'eval' g_eval only (EARL's naive)"""
     oracle: bool = False
     """episodic SAC+HER: a true reset and an evaluation goal before every attempt (the paper's oracle RL)"""
 
@@ -578,10 +581,11 @@ def target_pairs(task, k, seed):
 
 class TaskGoals:
     """The goal source without the bidirectional curriculum (IBC w/o bidirectional, naive RL):
-    forward goals from the task's own training goals, auxiliary goals phi_a of a rho_0,tar state."""
+    forward goals from ``forward_goal`` (the training env's goals, or the evaluation goals with
+    --task-goals eval), auxiliary goals phi_a of a rho_0,tar state."""
 
-    def __init__(self, task, env, initial_observations, rng):
-        self.task, self.env, self.rng = task, env, rng
+    def __init__(self, task, forward_goal, initial_observations, rng):
+        self.task, self.forward_goal, self.rng = task, forward_goal, rng
         self.target_inits = task.noisy_initial_states(initial_observations, rng)
 
     def state(self) -> dict:
@@ -592,7 +596,7 @@ class TaskGoals:
 
     def sample(self, mode):
         if mode == "forward":
-            return self.env.sample_task_goal()
+            return self.forward_goal()
         return self.task.phi_a_of(self.target_inits[self.rng.integers(len(self.target_inits))])
 
 
@@ -694,10 +698,11 @@ def train(args: Args, env=None, eval_env=None):
 
     # ---- T* = (rho_0,tar, rho_tar), and where the goals of Algorithm 1, line 4 come from --------
     init_obs, target_goals, max_goal_distance = target_pairs(task, args.num_curriculum_goals, args.seed)
+    task_goal = env.sample_task_goal if args.task_goals == "train" else env.sample_eval_goal
     if args.curriculum and not args.oracle:
         goal_source = BidirectionalCurriculum(task, args, init_obs, target_goals, max_goal_distance, rng)
     else:  # the oracle's goals come with each env.reset(); these serve only --no-curriculum
-        goal_source = TaskGoals(task, env, init_obs, rng)
+        goal_source = TaskGoals(task, task_goal, init_obs, rng)
     pool = TrajectoryPool(args.curriculum_pool_size, task)
     value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma)
 
@@ -714,7 +719,7 @@ def train(args: Args, env=None, eval_env=None):
     obs, _ = env.reset(seed=args.seed)
     mode = "forward"
     if not args.oracle:
-        obs = env.set_goal(draw_goal(task, goal_source, mode, obs, args.goal_draws, env.sample_task_goal), mode)
+        obs = env.set_goal(draw_goal(task, goal_source, mode, obs, args.goal_draws, task_goal), mode)
     attempt = {k: [] for k in TRANSITION}  # the transitions of the attempt in progress
 
     # ---- bookkeeping (skip on a first read): logs, checkpoints, signals; a resumed run goes on
@@ -785,7 +790,7 @@ def train(args: Args, env=None, eval_env=None):
                         run.curriculum(global_step, curriculum_stats, goal_source)
                     # Algorithm 1, lines 15-17: the switching rule; then line 4: the next curriculum goal
                     mode = next_mode(mode, succeeded, "auxiliary" in agents, args.always_auxiliary)
-                    goal = draw_goal(task, goal_source, mode, obs, args.goal_draws, env.sample_task_goal)
+                    goal = draw_goal(task, goal_source, mode, obs, args.goal_draws, task_goal)
                     obs = env.set_goal(goal, mode)
                 attempt = {k: [] for k in TRANSITION}
     return run.result()

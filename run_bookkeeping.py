@@ -1098,6 +1098,8 @@ def check_args(args, bytes_per_transition: Callable) -> list:
         )
     if args.always_auxiliary and not args.auxiliary:
         errors.append("--always-auxiliary contradicts --no-auxiliary")
+    if args.task_goals == "eval" and args.curriculum and not args.oracle:
+        errors.append("--task-goals eval applies only without the curriculum (--no-curriculum): it has its own goals")
     if args.oracle and (args.always_auxiliary or not args.auxiliary):
         errors.append("--oracle trains one agent episodically: it takes neither --always-auxiliary nor --no-auxiliary")
     return errors

@@ -6,8 +6,9 @@
 # Run it from a worktree pinned at one commit, one chain per task, side by side:
 #   git worktree add ../ibc-earl HEAD && cd ../ibc-earl && python3 -m venv .venv \
 #     && .venv/bin/pip install -r requirements.txt
-#   nohup bash benchmarks/earl_campaign.sh SawyerDoor >>runs-door.log 2>&1 &
-#   nohup bash benchmarks/earl_campaign.sh TabletopManipulation >>runs-tabletop.log 2>&1 &
+#   mkdir -p runs
+#   nohup bash benchmarks/earl_campaign.sh SawyerDoor >>runs/campaign-SawyerDoor.log 2>&1 &
+#   nohup bash benchmarks/earl_campaign.sh TabletopManipulation >>runs/campaign-TabletopManipulation.log 2>&1 &
 # The same command resumes every run from its last checkpoint (every 50k steps) and skips the
 # finished ones; benchmarks/reproduce.py refuses runs started by another commit.
 set -euo pipefail

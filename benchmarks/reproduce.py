@@ -72,6 +72,8 @@ VARIANTS = {
     "ibc": ("ibc_sac_continuous.py", []),
     "ibc-no-bidirectional": ("ibc_sac_continuous.py", ["--no-curriculum"]),
     "naive": ("ibc_sac_continuous.py", ["--no-curriculum", "--no-auxiliary"]),
+    # naive RL as the EARL benchmark's baseline: forward goals from g_eval only, not from the target list
+    "naive-eval-goals": ("ibc_sac_continuous.py", ["--no-curriculum", "--no-auxiliary", "--task-goals", "eval"]),
     "fbrl": ("ibc_sac_continuous.py", ["--always-auxiliary", "--no-curriculum"]),
     "oracle": ("ibc_sac_continuous.py", ["--oracle"]),
     "c-learning": ("ibc_c_learning.py", []),
@@ -84,6 +86,7 @@ VARIANT_LABELS = {
     "ibc": "IBC",
     "ibc-no-bidirectional": "IBC w/o bidirectional",
     "naive": "w/o bidirectional & auxiliary (naive)",
+    "naive-eval-goals": "naive, evaluation goals only (as EARL's)",
     "fbrl": "FBRL",
     "oracle": "oracle RL",
     "c-learning": "IBC with C-learning",
@@ -97,8 +100,9 @@ PRESETS = {
     "ablation": (["ibc", "ibc-no-bidirectional", "naive", "fbrl", "oracle"], list(envs_reset_free.ENV_IDS)),
     "reward-free": (["c-learning", "c-learning-curriculum"], list(envs_reset_free.ENV_IDS)),
     "auxiliary-ratio": (["ibc"], list(envs_reset_free.ENV_IDS)),
-    # not a figure of the paper: the two tasks where other groups published numbers (PUBLISHED below)
-    "earl": (["ibc", "naive"], ["SawyerDoor", "TabletopManipulation"]),
+    # not a figure of the paper: the two tasks where other groups published numbers (PUBLISHED below),
+    # with naive RL as the paper defines it (goals from the target list) and as EARL's baseline does
+    "earl": (["ibc", "naive", "naive-eval-goals"], ["SawyerDoor", "TabletopManipulation"]),
     # not a figure of the paper: how the weight c of the initial-state term shapes Point-U-Maze's curriculum
     "c-study": (["ibc", "ibc-c0.3", "ibc-c0", "naive"], ["PointUMaze"]),
 }
@@ -124,6 +128,7 @@ SWEEP_FLAGS = {
     "seed": "--seeds",
     "env-id": "--env-ids",
     "total-timesteps": "--total-timesteps",
+    "task-goals": "--variants",
     "run-name": "--runs-dir (the sweep names every run itself; another --runs-dir keeps two sweeps apart)",
     **{
         flag: "--variants"

@@ -10,6 +10,7 @@ import torch
 from helpers import TINY, read_attempts, read_events, read_scalars, run_script, without_curriculum_flags
 
 import envs_reset_free
+import ibc_c_learning
 import ibc_sac_continuous
 
 SCRIPT = "ibc_sac_continuous.py"
@@ -278,6 +279,43 @@ def test_always_auxiliary_after_every_forward_attempt(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     attempts, _ = scripted_run({1, 2}, 3 + 3 + 100, always_auxiliary=True)
     assert attempts == [("forward", True), ("auxiliary", True), ("forward", False)]
+
+
+@pytest.mark.parametrize("module", [ibc_sac_continuous, ibc_c_learning])
+def test_task_goals_eval_trains_towards_the_evaluation_goal_only(tmp_path, monkeypatch, module):
+    """Naive RL on the maze, every attempt failing: with --task-goals train its forward goals are
+    the 30 waypoints along the U, with --task-goals eval only the evaluation goal (0, 8)."""
+    monkeypatch.chdir(tmp_path)
+    goals = {}
+    for source in ("train", "eval"):
+        env = ScriptedEnv(successes=set())
+        drawn = goals[source] = []
+        set_goal = env.set_goal
+        monkeypatch.setattr(
+            env,
+            "set_goal",
+            lambda g, mode="forward", drawn=drawn, set_goal=set_goal: (drawn.append(tuple(g)), set_goal(g, mode))[1],
+        )
+        args = module.Args(
+            env_id="PointUMaze",
+            total_timesteps=500,
+            eval_frequency=10**6,
+            num_eval_episodes=1,
+            critic_hidden_dim=16,
+            actor_hidden_dim=16,
+            batch_size=16,
+            learning_starts=450,
+            random_steps=450,
+            log_frequency=10**6,
+            curriculum=False,
+            auxiliary=False,
+            task_goals=source,
+            run_name=f"goals-{source}",
+        )
+        module.train(args, env=env, eval_env=envs_reset_free.make_eval_env("PointUMaze"))
+    assert len(goals["eval"]) == len(goals["train"]) == 6  # one per 100-step attempt, and the one after the last
+    assert set(goals["eval"]) == {(0.0, 8.0)}
+    assert len(set(goals["train"])) > 3 and (0.0, 8.0) not in goals["train"]  # the waypoints carry their jitter
 
 
 def test_next_mode_table():

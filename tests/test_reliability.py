@@ -123,6 +123,7 @@ SAC_ONLY = [
     (["--oracle", "--always-auxiliary"], "--oracle trains one agent episodically"),
     (["--num-curriculum-goals", "60", "--curriculum-pool-size", "50"], "exceeds --curriculum-pool-size"),
     (["--gamma", "1.5"], "--gamma must be in (0, 1)"),
+    (["--task-goals", "eval"], "--task-goals eval applies only without the curriculum (--no-curriculum)"),
 ]
 C_ONLY = [
     (["--w-clipping", "inf"], "--w-clipping must be finite"),
@@ -130,6 +131,7 @@ C_ONLY = [
     (["--relabel-next-prob", "1.0"], "--relabel-next-prob must be in (0, 1)"),
     (["--env-id", "Door"], "unknown env id 'Door'"),
     (["--w-clipping", "0"], "--w-clipping must be positive"),
+    (["--curriculum", "--task-goals", "eval"], "--task-goals eval applies only without the curriculum"),
 ]
 
 
