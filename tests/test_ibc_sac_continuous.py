@@ -222,11 +222,12 @@ class ScriptedEnv(envs_reset_free.ResetFreeGoalEnv):
     def __init__(self, successes):
         task = envs_reset_free.TASKS["PointUMaze"]
         super().__init__(task, envs_reset_free.PointUMazeCore(), episodic=False, seed=0)
-        self.successes, self.attempt_no, self.t_in_attempt = set(successes), 0, 0
+        self.successes, self.attempt_no, self.t_in_attempt, self.goals = set(successes), 0, 0, []
 
     def set_goal(self, goal, mode="forward"):
         self.attempt_no += 1
         self.t_in_attempt = 0
+        self.goals.append((mode, tuple(goal)))
         return super().set_goal(goal, mode)
 
     def step(self, action):
@@ -237,8 +238,9 @@ class ScriptedEnv(envs_reset_free.ResetFreeGoalEnv):
         return obs, 0.0 if success else -1.0, te, tr, info
 
 
-def scripted_run(successes, steps, **flags):
-    args = ibc_sac_continuous.Args(
+def scripted_run(successes, steps, module=ibc_sac_continuous, **flags):
+    """A tiny run of ``module`` on ScriptedEnv: its attempts (mode, success), run dir and goals."""
+    settings = dict(
         env_id="PointUMaze",
         total_timesteps=steps,
         eval_frequency=10**6,
@@ -252,17 +254,18 @@ def scripted_run(successes, steps, **flags):
         learning_starts=50,
         random_steps=20,
         log_frequency=10**6,
-        **flags,
     )
     env = ScriptedEnv(successes)
-    run_dir = ibc_sac_continuous.train(args, env=env, eval_env=envs_reset_free.make_eval_env("PointUMaze"))["run_dir"]
-    return [(m, s) for m, s, _ in read_attempts(run_dir)], run_dir
+    run_dir = module.train(
+        module.Args(**settings | flags), env=env, eval_env=envs_reset_free.make_eval_env("PointUMaze")
+    )["run_dir"]
+    return [(m, s) for m, s, _ in read_attempts(run_dir)], run_dir, env.goals
 
 
 def test_switching_rule_against_a_scripted_env(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     # attempt numbers: 1 F success, 2 F success, 3 F fail, 4 A fail, 5 F fail, 6 A success, 7 F success
-    attempts, run_dir = scripted_run({1, 2, 6, 7}, 3 + 3 + 100 + 100 + 100 + 3 + 3)
+    attempts, run_dir, _ = scripted_run({1, 2, 6, 7}, 3 + 3 + 100 + 100 + 100 + 3 + 3)
     assert attempts == [
         ("forward", True),
         ("forward", True),
@@ -277,7 +280,7 @@ def test_switching_rule_against_a_scripted_env(tmp_path, monkeypatch):
 
 def test_always_auxiliary_after_every_forward_attempt(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    attempts, _ = scripted_run({1, 2}, 3 + 3 + 100, always_auxiliary=True)
+    attempts, _, _ = scripted_run({1, 2}, 3 + 3 + 100, always_auxiliary=True)
     assert attempts == [("forward", True), ("auxiliary", True), ("forward", False)]
 
 
@@ -288,31 +291,9 @@ def test_task_goals_eval_trains_towards_the_evaluation_goal_only(tmp_path, monke
     monkeypatch.chdir(tmp_path)
     goals = {}
     for source in ("train", "eval"):
-        env = ScriptedEnv(successes=set())
-        drawn = goals[source] = []
-        set_goal = env.set_goal
-        monkeypatch.setattr(
-            env,
-            "set_goal",
-            lambda g, mode="forward", drawn=drawn, set_goal=set_goal: (drawn.append(tuple(g)), set_goal(g, mode))[1],
-        )
-        args = module.Args(
-            env_id="PointUMaze",
-            total_timesteps=500,
-            eval_frequency=10**6,
-            num_eval_episodes=1,
-            critic_hidden_dim=16,
-            actor_hidden_dim=16,
-            batch_size=16,
-            learning_starts=450,
-            random_steps=450,
-            log_frequency=10**6,
-            curriculum=False,
-            auxiliary=False,
-            task_goals=source,
-            run_name=f"goals-{source}",
-        )
-        module.train(args, env=env, eval_env=envs_reset_free.make_eval_env("PointUMaze"))
+        flags = dict(curriculum=False, auxiliary=False, task_goals=source, run_name=f"goals-{source}")
+        _, _, drawn = scripted_run(set(), 500, module, learning_starts=450, random_steps=450, **flags)
+        goals[source] = [g for mode, g in drawn if mode == "forward"]
     assert len(goals["eval"]) == len(goals["train"]) == 6  # one per 100-step attempt, and the one after the last
     assert set(goals["eval"]) == {(0.0, 8.0)}
     assert len(set(goals["train"])) > 3 and (0.0, 8.0) not in goals["train"]  # the waypoints carry their jitter
