@@ -604,7 +604,10 @@ def draw_goal(task, goals, mode, obs, goal_draws, task_goal):
     """Algorithm 1, line 4: the goal of the next attempt from ``goals`` (the curriculum or
     TaskGoals), redrawn while it is already satisfied at the current state, since a goal reached
     before the attempt starts teaches nothing.  After ``goal_draws`` satisfied draws a forward
-    attempt takes ``task_goal()`` (the task's own goal), an auxiliary one keeps the last draw."""
+    attempt takes ``task_goal()`` (a training goal of the task, or g_eval with --task-goals eval),
+    an auxiliary one keeps the last draw.  That goal can be met already too (the door at its open
+    start, given the open target): the attempt then succeeds at its first step, as in the
+    released code."""
     achieved = task.phi(obs["observation"], mode)
     for _ in range(max(1, goal_draws)):
         goal = goals.sample(mode)
@@ -783,6 +786,8 @@ def train(args: Args, env=None, eval_env=None):
                     # env's hard-reset horizon (EARL's occasional resets), which skips the switch
                     obs, _ = env.reset()
                     mode = "forward"
+                    if hard_reset and args.task_goals == "eval":  # reset() commanded a training goal
+                        obs = env.set_goal(task_goal(), mode)
                 else:
                     # Algorithm 1, lines 12-14: update T-hat by solving Eq. (hgg) once every N forward attempts
                     if args.curriculum and mode == "forward" and n_forward % args.curriculum_update_frequency == 0:

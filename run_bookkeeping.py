@@ -458,6 +458,7 @@ class RunLog:
             + "\n"
         )
         self.eval_csv.flush()
+        self.attempts_csv.flush()  # a reader of a live run sees its attempts up to this evaluation
         for key, value in metrics.items():
             self.writer.add_scalar(f"eval/{key}", value, step)
         if frames:
@@ -886,8 +887,10 @@ def variant_name(args) -> str:
     """A short name for the variant a run trains (part of the default run name)."""
     if args.oracle:
         return "oracle"
+    if not args.auxiliary and not args.curriculum:
+        return "naive-eval-goals" if getattr(args, "task_goals", "train") == "eval" else "naive"
     if not args.auxiliary:
-        return "naive" if not args.curriculum else "ibc-no-auxiliary"
+        return "ibc-no-auxiliary"
     if args.always_auxiliary:
         return "fbrl" if not args.curriculum else "ibc-always-auxiliary"
     return "ibc" if args.curriculum else "ibc-no-bidirectional"

@@ -2,7 +2,8 @@
 # The EARL evidence campaign: IBC against naive reset-free RL on one of the two tasks with
 # published numbers (SawyerDoor, TabletopManipulation), at --scale cpu (2x256 networks, batch
 # 256, 1e6 steps), one torch thread per run, one run at a time, in order of importance:
-#   IBC seed 1, naive seed 1, IBC seed 2, then IBC seed 3 and naive seed 2 where time allows.
+#   IBC seed 1, naive seed 1, IBC seed 2, naive RL towards the evaluation goals only (EARL's naive
+#   baseline) seed 1, then IBC seed 3 and naive seed 2 where time allows.
 # Run it from a worktree pinned at one commit, one chain per task, side by side:
 #   git worktree add ../ibc-earl HEAD && cd ../ibc-earl && python3 -m venv .venv \
 #     && .venv/bin/pip install -r requirements.txt
@@ -18,5 +19,6 @@ python=${PYTHON:-.venv/bin/python}
 sweep=("$python" -m benchmarks.reproduce --figure earl --scale cpu --env-ids "$env_id" --workers 1 --threads-per-run 1)
 "${sweep[@]}" --variants ibc naive --seeds 1
 "${sweep[@]}" --variants ibc --seeds 2
+"${sweep[@]}" --variants naive-eval-goals --seeds 1
 "${sweep[@]}" --variants ibc --seeds 3
 "${sweep[@]}" --variants naive --seeds 2

@@ -39,6 +39,9 @@ run's mean over the last 50k steps of evaluations), then the published values.  
 have a ``curriculum.jsonl`` (with ``--from DIR``, ``DIR/<run-name>_curriculum.jsonl``), it also
 writes ``<figures-dir>/<figure>_curriculum.png``: per env, one run's curriculum goals at four moments
 over the task's geometry and their distances to the targets over the run (``plot_curriculum``).
+Where runs have an ``attempts.csv`` (with ``--from DIR``, ``DIR/<run-name>.attempts.csv``), the
+table's "Attempts" section gives, per tenth of the budget, how often forward attempts reached
+their goal and the auxiliary agent's share (``attempt_summaries``).
 """
 
 from __future__ import annotations
@@ -302,6 +305,9 @@ def _report_row(path: str, line: int, why: str) -> None:
         print(f"warning: {path}:{line}: {why}; skipped", file=sys.stderr, flush=True)
 
 
+TORN_ROW = "a torn last row (no newline: its run was killed while writing it, or is writing it now)"
+
+
 def read_eval_csv(path: str) -> dict:
     """Columns of an eval.csv as float arrays ({} if it does not exist).  A killed run may leave
     its last line cut short (no newline yet), and a file may hold rows that are no eval row (wrong
@@ -332,7 +338,7 @@ def read_eval_csv(path: str) -> dict:
             continue
         rows.append(values)
     if len(lines) > 1 and lines[-1]:  # every row a script writes ends with a newline
-        _report_row(path, len(lines), "a torn last row (no newline: its run was killed while writing it)")
+        _report_row(path, len(lines), TORN_ROW)
     return {k: np.array([r[j] for r in rows]) for j, k in enumerate(header)} if rows else {}
 
 
@@ -821,13 +827,17 @@ def attempts_path(run: Run, args: Args) -> str:
 
 def read_attempts_csv(path: str) -> dict:
     """An attempts.csv (step,mode,succeeded,length; one row per attempt, at the step it ended) as
-    arrays: ``step``, ``auxiliary`` (the auxiliary agent's attempt) and ``succeeded`` ({} if the
-    file does not exist or holds no attempt).  Rows that are no attempt row, and a torn last row,
-    are reported in one line each and skipped, as in read_eval_csv."""
+    arrays: ``step``, ``auxiliary`` (the auxiliary agent's attempt), ``succeeded`` and ``length``
+    ({} if the file does not exist, cannot be read or holds no attempt).  Rows that are no attempt
+    row, and a torn last row, are reported in one line each and skipped, as in read_eval_csv."""
     if not os.path.exists(path):
         return {}
-    with open(path, errors="replace") as f:
-        lines = f.read().split("\n")
+    try:
+        with open(path, errors="replace") as f:
+            lines = f.read().split("\n")
+    except OSError as err:
+        _report_row(path, 0, f"cannot be read ({err.strerror})")
+        return {}
     if lines[0] != "step,mode,succeeded,length":
         _report_row(path, 1, "not an attempts.csv header (step,mode,succeeded,length)")
         return {}
@@ -836,66 +846,95 @@ def read_attempts_csv(path: str) -> dict:
         fields = line.split(",")
         if len(fields) == 4 and fields[1] in ("forward", "auxiliary") and fields[2] in ("0", "1"):
             try:
-                rows.append((int(fields[0]), fields[1] == "auxiliary", fields[2] == "1"))
+                rows.append((int(fields[0]), fields[1] == "auxiliary", fields[2] == "1", int(fields[3])))
                 continue
             except ValueError:
                 pass
         _report_row(path, i, "not an attempt row (step,forward|auxiliary,0|1,length)")
     if len(lines) > 1 and lines[-1]:
-        _report_row(path, len(lines), "a torn last row (no newline: its run was killed while writing it)")
+        _report_row(path, len(lines), TORN_ROW)
     if not rows:
         return {}
-    step, auxiliary, succeeded = (np.array(col) for col in zip(*rows))
-    return {"step": step, "auxiliary": auxiliary, "succeeded": succeeded}
+    return dict(zip(("step", "auxiliary", "succeeded", "length"), (np.array(col) for col in zip(*rows))))
+
+
+# An attempt's rows, per tenth of the budget.  A forward attempt "met at its first step" succeeded
+# after one step: its goal was met already, or all but (draw_goal's fallback goal can be met at
+# the start; the released code does the same).  Such attempts cost a step each but can be half
+# of all forward attempts (the door at its open start, given the open target), so the success
+# share counts only the attempts that ran, and the auxiliary agent's share is given both of the
+# attempts that ran and of the env steps.
+ATTEMPT_ROWS = (
+    ("forward: reached the goal", "the share of the forward attempts that ran (not met at their first step)"),
+    ("forward: met at the first step", "the share of all forward attempts"),
+    ("auxiliary: share of attempts", "the auxiliary agent's share of the attempts that ran"),
+    ("auxiliary: share of steps", "the auxiliary agent's share of the env steps"),
+)
+
+
+def attempt_cells(a: dict, inside: np.ndarray) -> list:
+    """The four ATTEMPT_ROWS values of the attempts ``inside`` (a mask over the arrays of ``a``)."""
+    once = a["succeeded"] & (a["length"] == 1) & ~a["auxiliary"]
+    ran = inside & ~once
+    forward = inside & ~a["auxiliary"]
+
+    def share(part, whole):
+        return f"{part.sum() / whole.sum():.2f}" if whole.sum() else "—"
+
+    return [
+        share(ran & ~a["auxiliary"] & a["succeeded"], ran & ~a["auxiliary"]),
+        share(forward & once, forward),
+        share(ran & a["auxiliary"], ran),
+        share(np.where(inside & a["auxiliary"], a["length"], 0), np.where(inside, a["length"], 0)),
+    ]
 
 
 def attempt_summaries(runs: list[Run], args: Args, bins: int = 10) -> list:
-    """The table's lines on the runs' attempts, from their attempts.csv: for each tenth of the
-    budget, the share of forward attempts that reached their goal, and the share of all attempts
-    that were the auxiliary agent's.  The switching rule runs the auxiliary agent only after a
-    failed forward attempt, so its share falls towards 0 as forward attempts succeed: the paper's
-    claim that the auxiliary agent fades out (Fig. fb-ratio).  [] when no run has an attempt log."""
+    """The table's lines on the runs' attempts, from their attempts.csv, per tenth of the budget
+    (ATTEMPT_ROWS).  The switching rule runs the auxiliary agent only after a failed forward
+    attempt, so its share falls towards 0 as forward attempts succeed: the paper's claim that the
+    auxiliary agent fades out (Fig. fb-ratio).  [] when no run has an attempt log."""
     logs = {r: read_attempts_csv(attempts_path(r, args)) for r in runs}
     logs = {r: a for r, a in logs.items() if a}
     if not logs:
         return []
-    lines = [
-        "\n## Attempts\n",
-        "Per tenth of the budget (attempts by the step they ended): the share of forward attempts that "
-        "reached their goal / the share of attempts that were the auxiliary agent's.\n",
-    ]
+    lines = ["\n## Attempts\n", "Per tenth of the budget, attempts by the step they ended:\n"]
+    lines += [f"- {label}: {meaning}" for label, meaning in ATTEMPT_ROWS]
+    lines.append(
+        "\nA cell is — where the run has no attempt in that tenth; '(to N)' marks the tenth in which a run's "
+        "attempt log ends, more than one attempt's length before the tenth's end.\n"
+    )
     for env_id in dict.fromkeys(r.env_id for r in logs):
         budget = next(r.total_timesteps for r in logs if r.env_id == env_id)
-        width = -(-budget // bins)
-        edges = [k * width for k in range(bins + 1)]
+        edges = [k * budget // bins for k in range(bins + 1)]
         lines += [
             f"\n### {env_id}\n",
-            "| run | " + " | ".join(f"{fmt_steps(a)}–{fmt_steps(b)}" for a, b in zip(edges, edges[1:])) + " |",
-            "|---|" + "---|" * bins,
+            "| run | | " + " | ".join(f"{fmt_steps(a)}–{fmt_steps(b)}" for a, b in zip(edges, edges[1:])) + " |",
+            "|---|---|" + "---|" * bins,
         ]
         for run, a in logs.items():
             if run.env_id != env_id:
                 continue
-            cells = []
+            reach, longest = int(a["step"].max()), int(a["length"].max())
+            columns = []
             for low, high in zip(edges, edges[1:]):
                 inside = (a["step"] > low) & (a["step"] <= high)
                 if not inside.any():
-                    cells.append("—")
+                    columns.append(["—"] * len(ATTEMPT_ROWS))
                     continue
-                forward = inside & ~a["auxiliary"]
-                success = f"{a['succeeded'][forward].mean():.2f}" if forward.any() else "—"
-                reach = int(a["step"].max())  # a run cut short in this bin: say how far it got
-                until = f" (to {fmt_steps(reach)})" if reach < high - width // 10 else ""
-                cells.append(f"{success} / {a['auxiliary'][inside].mean():.2f}{until}")
-            lines.append(f"| `{run.name}` | " + " | ".join(cells) + " |")
+                until = f" (to {fmt_steps(reach)})" if low < reach < high - longest else ""
+                columns.append([cell + until for cell in attempt_cells(a, inside)])
+            for i, (label, _) in enumerate(ATTEMPT_ROWS):
+                name = f"`{run.name}`" if i == 0 else ""
+                lines.append(f"| {name} | {label} | " + " | ".join(column[i] for column in columns) + " |")
     return lines
 
 
 def fmt_steps(n: int) -> str:
-    """A step count to three digits: 0, 12.5k, 681k, 1M, 1.5M."""
-    if n >= 1_000_000:
+    """A step count to three digits: 0, 500, 12.5k, 681k, 1M, 1.5M."""
+    if n >= 999_500:
         return f"{n / 1e6:.3g}M"
-    return f"{n / 1e3:.3g}k" if n else "0"
+    return f"{n / 1e3:.3g}k" if n >= 1000 else str(n)
 
 
 def curriculum_path(run: Run, args: Args) -> str:

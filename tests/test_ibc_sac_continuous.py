@@ -222,7 +222,8 @@ class ScriptedEnv(envs_reset_free.ResetFreeGoalEnv):
     def __init__(self, successes):
         task = envs_reset_free.TASKS["PointUMaze"]
         super().__init__(task, envs_reset_free.PointUMazeCore(), episodic=False, seed=0)
-        self.successes, self.attempt_no, self.t_in_attempt, self.goals = set(successes), 0, 0, []
+        self.successes, self.attempt_no, self.t_in_attempt = set(successes), 0, 0
+        self.goals, self.pursued = [], set()  # the goals set_goal was given; every goal a step was taken towards
 
     def set_goal(self, goal, mode="forward"):
         self.attempt_no += 1
@@ -231,6 +232,7 @@ class ScriptedEnv(envs_reset_free.ResetFreeGoalEnv):
         return super().set_goal(goal, mode)
 
     def step(self, action):
+        self.pursued.add(tuple(self.goal))
         obs, r, te, tr, info = super().step(action)
         self.t_in_attempt += 1
         success = self.attempt_no in self.successes and self.t_in_attempt == 3
@@ -238,8 +240,8 @@ class ScriptedEnv(envs_reset_free.ResetFreeGoalEnv):
         return obs, 0.0 if success else -1.0, te, tr, info
 
 
-def scripted_run(successes, steps, module=ibc_sac_continuous, **flags):
-    """A tiny run of ``module`` on ScriptedEnv: its attempts (mode, success), run dir and goals."""
+def scripted_run(successes, steps, module=ibc_sac_continuous, hard_reset_horizon=None, **flags):
+    """A tiny run of ``module`` on ScriptedEnv: its attempts (mode, success), run dir and env."""
     settings = dict(
         env_id="PointUMaze",
         total_timesteps=steps,
@@ -256,10 +258,11 @@ def scripted_run(successes, steps, module=ibc_sac_continuous, **flags):
         log_frequency=10**6,
     )
     env = ScriptedEnv(successes)
+    env.hard_reset_horizon = hard_reset_horizon or env.hard_reset_horizon
     run_dir = module.train(
         module.Args(**settings | flags), env=env, eval_env=envs_reset_free.make_eval_env("PointUMaze")
     )["run_dir"]
-    return [(m, s) for m, s, _ in read_attempts(run_dir)], run_dir, env.goals
+    return [(m, s) for m, s, _ in read_attempts(run_dir)], run_dir, env
 
 
 def test_switching_rule_against_a_scripted_env(tmp_path, monkeypatch):
@@ -286,17 +289,18 @@ def test_always_auxiliary_after_every_forward_attempt(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("module", [ibc_sac_continuous, ibc_c_learning])
 def test_task_goals_eval_trains_towards_the_evaluation_goal_only(tmp_path, monkeypatch, module):
-    """Naive RL on the maze, every attempt failing: with --task-goals train its forward goals are
-    the 30 waypoints along the U, with --task-goals eval only the evaluation goal (0, 8)."""
+    """Naive RL on the maze, every attempt failing, a hard reset every 150 steps: with --task-goals
+    train its forward goals are the 30 waypoints along the U, with --task-goals eval only the
+    evaluation goal (0, 8), also after a hard reset (where reset() commands a training goal)."""
     monkeypatch.chdir(tmp_path)
-    goals = {}
+    pursued = {}
     for source in ("train", "eval"):
         flags = dict(curriculum=False, auxiliary=False, task_goals=source, run_name=f"goals-{source}")
-        _, _, drawn = scripted_run(set(), 500, module, learning_starts=450, random_steps=450, **flags)
-        goals[source] = [g for mode, g in drawn if mode == "forward"]
-    assert len(goals["eval"]) == len(goals["train"]) == 6  # one per 100-step attempt, and the one after the last
-    assert set(goals["eval"]) == {(0.0, 8.0)}
-    assert len(set(goals["train"])) > 3 and (0.0, 8.0) not in goals["train"]  # the waypoints carry their jitter
+        attempts, _, env = scripted_run(set(), 500, module, 150, learning_starts=450, random_steps=450, **flags)
+        assert len(attempts) == 6  # 100 steps or to a hard reset: they end at 100, 150, 250, 300, 400, 450
+        pursued[source] = env.pursued
+    assert pursued["eval"] == {(0.0, 8.0)}
+    assert len(pursued["train"]) > 3 and (0.0, 8.0) not in pursued["train"]  # the waypoints carry their jitter
 
 
 def test_next_mode_table():

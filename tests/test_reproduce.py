@@ -252,7 +252,7 @@ def test_each_run_row_counts_the_evaluations_that_held_after_the_first_success()
     assert lines[-1] == f"| `{runs[1].name}` | 20 | never | — | 0.85 | — |"
 
 
-def test_the_attempts_table_gives_forward_success_and_auxiliary_share_per_tenth_of_the_budget(tmp_path, capsys):
+def test_the_attempts_table_gives_forward_success_and_the_auxiliary_share_per_tenth_of_the_budget(tmp_path, capsys):
     runs = reproduce.main(
         ["--figure", "earl", "--scale", "cpu", "--env-ids", "SawyerDoor", "--seeds", "1", "2", "3", "--dry-run"]
     )
@@ -260,30 +260,55 @@ def test_the_attempts_table_gives_forward_success_and_auxiliary_share_per_tenth_
     args = reproduce.Args(from_dir=str(tmp_path))
 
     def write(run, rows, tail=""):
-        text = "step,mode,succeeded,length\n" + "".join(f"{s},{m},{ok},200\n" for s, m, ok in rows) + tail
+        text = "step,mode,succeeded,length\n" + "".join(f"{s},{m},{ok},{n}\n" for s, m, ok, n in rows) + tail
         (tmp_path / f"{run.name}.attempts.csv").write_text(text)
 
-    # run 1, first tenth: 3 forward attempts (1 reached its goal) and 1 auxiliary one, the one that
-    # ended on the tenth's edge included; second tenth: forward only, both reached; then it stopped
-    # a third of the way into the third tenth, and its file has a foreign row and a torn last one
+    # run 1, first tenth: forward attempts that ran (1 of 3 reached its goal, the one that ended on
+    # the tenth's edge included), one met at its first step, one auxiliary attempt of 100 steps;
+    # second tenth: forward only, both reached; then it stopped a third of the way into the third
+    # tenth, and its file has a foreign row and a torn last one
     write(
         runs[0],
-        [(200, "forward", 0), (400, "auxiliary", 1), (600, "forward", 1), (tenth, "forward", 0)]
-        + [(tenth + 200, "forward", 1), (2 * tenth, "forward", 1), (2 * tenth + tenth // 3, "forward", 0)]
-        + [(2 * tenth + tenth // 3 + 1, "sideways", 1)],
+        [(200, "forward", 0, 200), (300, "auxiliary", 1, 100), (500, "forward", 1, 200), (501, "forward", 1, 1)]
+        + [(tenth, "forward", 0, 200), (tenth + 200, "forward", 1, 200), (2 * tenth, "forward", 1, 200)]
+        + [(2 * tenth + tenth // 3, "forward", 0, 200), (2 * tenth + tenth // 3 + 1, "sideways", 1, 1)],
         tail=f"{2 * tenth + tenth // 2},forw",
     )
-    write(runs[1], [(tenth + 1, "auxiliary", 1)])  # only the auxiliary agent: no forward success to give
+    write(runs[1], [(tenth + 1, "auxiliary", 1, 200)])  # only the auxiliary agent: no forward share to give
     capsys.readouterr()
-    lines = reproduce.attempt_summaries(runs, args)  # run 3 has no attempt log: no row
+    lines = reproduce.attempt_summaries(runs, args)  # run 3 has no attempt log: no rows
     warnings = [w for w in capsys.readouterr().err.splitlines() if w.startswith("warning:")]
     path = tmp_path / f"{runs[0].name}.attempts.csv"
-    assert [w.split(": ")[1] for w in warnings] == [f"{path}:9", f"{path}:10"]
-    assert "| run | 0–100k | 100k–200k | 200k–300k | 300k–400k |" in lines[lines.index("\n### SawyerDoor\n") + 1]
-    first, second = lines[-2:]
-    assert first == f"| `{runs[0].name}` | 0.33 / 0.25 | 1.00 / 0.00 | 0.00 / 0.00 (to 233k) |" + " — |" * 7
-    assert second == f"| `{runs[1].name}` | — | — / 1.00 (to 100k) |" + " — |" * 8
+    assert [w.split(": ")[1] for w in warnings] == [f"{path}:10", f"{path}:11"]
+    header = lines[lines.index("\n### SawyerDoor\n") + 1]
+    assert header.startswith("| run | | 0–100k | 100k–200k | 200k–300k |") and header.endswith("| 900k–1M |")
+    rest, cut = " — |" * 7, " (to 233k)"
+    assert lines[-8:] == [
+        f"| `{runs[0].name}` | forward: reached the goal | 0.33 | 1.00 | 0.00{cut} |" + rest,
+        f"|  | forward: met at the first step | 0.25 | 0.00 | 0.00{cut} |" + rest,
+        f"|  | auxiliary: share of attempts | 0.25 | 0.00 | 0.00{cut} |" + rest,
+        f"|  | auxiliary: share of steps | 0.14 | 0.00 | 0.00{cut} |" + rest,  # 100 of 701 steps
+        f"| `{runs[1].name}` | forward: reached the goal | — | — (to 100k) |" + " — |" * 8,
+        "|  | forward: met at the first step | — | — (to 100k) |" + " — |" * 8,
+        "|  | auxiliary: share of attempts | — | 1.00 (to 100k) |" + " — |" * 8,
+        "|  | auxiliary: share of steps | — | 1.00 (to 100k) |" + " — |" * 8,
+    ]
     assert reproduce.attempt_summaries(runs[2:], args) == []
+    (tmp_path / f"{runs[2].name}.attempts.csv").mkdir()  # unreadable: reported, no rows, no crash
+    assert reproduce.attempt_summaries(runs[2:], args) == []
+    assert "cannot be read" in capsys.readouterr().err
+
+
+def test_step_counts_in_column_headers():
+    assert [reproduce.fmt_steps(n) for n in (0, 500, 12_500, 680_914, 999_600, 1_000_000, 1_500_000)] == [
+        "0",
+        "500",
+        "12.5k",
+        "681k",
+        "1M",
+        "1M",
+        "1.5M",
+    ]
 
 
 @pytest.mark.parametrize("source", ["runs", "from"])
