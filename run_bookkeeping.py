@@ -888,7 +888,7 @@ def variant_name(args) -> str:
     if args.oracle:
         return "oracle"
     if not args.auxiliary and not args.curriculum:
-        return "naive-eval-goals" if getattr(args, "task_goals", "train") == "eval" else "naive"
+        return "naive-eval-goals" if args.task_goals == "eval" else "naive"
     if not args.auxiliary:
         return "ibc-no-auxiliary"
     if args.always_auxiliary:
