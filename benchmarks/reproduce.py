@@ -732,6 +732,7 @@ def plot(runs: list[Run], args: Args) -> None:
             "|---|" + "---|" * len(marks),
         ]
         x_max = budget
+        lines = []  # this panel's curves: its own legend, as the seeds (n) differ between panels
         for variant in variants:
             cs = [c for r, c in curves.items() if r.env_id == env_id and r.variant == variant]
             if not cs:
@@ -743,7 +744,10 @@ def plot(runs: list[Run], args: Args) -> None:
                 bootstrap_ci(np.array([c[metric][c["step"] == s][0] for c in cs if s in c["step"]])) for s in steps
             ]
             mean, lo, hi = (np.array(x) for x in zip(*stats))
-            (line,) = ax.plot(steps, mean, label=f"{VARIANT_LABELS[variant]} (n={len(cs)})")
+            # a variant keeps its colour on every panel, whichever variants a panel lacks
+            color = f"C{variants.index(variant)}"
+            (line,) = ax.plot(steps, mean, color=color, label=f"{VARIANT_LABELS[variant]} (n={len(cs)})")
+            lines.append(line)
             ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
             cells = []
             for m in marks:
@@ -769,17 +773,32 @@ def plot(runs: list[Run], args: Args) -> None:
             for method, sources, by_step in PUBLISHED.get(env_id, []):
                 cells = [fmt_range(*by_step[m]) if m == 1_000_000 and m in by_step else "—" for m in marks]
                 table.append(f"| published: {method} ({sources}) | " + " | ".join(cells) + " |")
+        if lines:
+            # the EARL curves fill their panels: their legend goes under each
+            where = dict(loc="upper center", bbox_to_anchor=(0.5, -0.2)) if earl else dict(loc="lower right")
+            ax.legend(handles=lines, fontsize=7, **where)
         ax.set_title(env_id)
         ax.set_xlabel("environment steps")
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel(label)
-    if earl:  # beside the panels: the published marks sit where the curves end
+    if earl:  # beside the panels, the published marks of every panel (they sit where the curves end)
+        marks = {}
+        for ax in axes[0]:
+            for handle, text in zip(*ax.get_legend_handles_labels()):
+                if text.startswith("published:"):
+                    marks.setdefault(text, handle)
+        if axes[0][-1].get_legend() is not None:  # a second legend replaces the first: keep it drawn
+            axes[0][-1].add_artist(axes[0][-1].get_legend())
         axes[0][-1].legend(
-            fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5), title=PUBLISHED_SOURCES, title_fontsize=6
+            handles=list(marks.values()),
+            labels=list(marks),
+            fontsize=7,
+            loc="center left",
+            bbox_to_anchor=(1.02, 0.5),
+            title=PUBLISHED_SOURCES,
+            title_fontsize=6,
         )
-    else:
-        axes[0][-1].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     os.makedirs(args.figures_dir, exist_ok=True)
     png = os.path.join(args.figures_dir, f"{args.figure}.png")

@@ -450,6 +450,52 @@ def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_step
             assert [round(x, -5) for x in xs] == published_steps  # side by side around each step
             assert list(ys) == pytest.approx([sum(by_step[s]) / 2 for s in published_steps])
 
+    for ax in fig.axes:  # each panel's own curves, with their seeds, in a legend of their own
+        (curves,) = [a for a in ax.artists + [ax.get_legend()] if not a.get_title().get_text()]
+        naive = "w/o bidirectional & auxiliary (naive) (n=3)"
+        assert [t.get_text() for t in curves.get_texts()] == ["IBC (n=2)", naive]
+
+
+def test_earl_figure_legends_each_panel_and_keeps_each_variants_colour(tmp_path, monkeypatch):
+    """A variant that only one panel has (naive on the door here) is in that panel's legend, the
+    seeds (n) are each panel's own, and a variant has the same colour on every panel."""
+    import matplotlib.figure
+
+    evals = tmp_path / "eval"
+    evals.mkdir()
+    runs = {
+        "SawyerDoor__ibc__cpu__s1": 1,
+        "SawyerDoor__ibc__cpu__s2": 1,
+        "SawyerDoor__naive__cpu__s1": 1,
+        "TabletopManipulation__naive__cpu__s1": 1,
+    }
+    for name in runs:
+        (evals / f"{name}.csv").write_text(
+            "step,wall_seconds,success_rate,return,deployed_policy_metric\n0,1,0,-10,0\n500000,2,0.5,-5,250000\n"
+        )
+    saved = []
+    savefig = matplotlib.figure.Figure.savefig
+    monkeypatch.setattr(
+        matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: (saved.append(fig), savefig(fig, *a, **k))
+    )
+    reproduce.main(
+        ["--figure", "earl", "--scale", "cpu", "--seeds", "1", "2", "--plot", "--from", str(evals)]
+        + ["--figures-dir", str(tmp_path / "figures")]
+    )
+    (fig,) = saved
+    door, tabletop = fig.axes
+    legends = [
+        {t.get_text(): h.get_color() for t, h in zip(leg.get_texts(), leg.legend_handles)}
+        for ax in (door, tabletop)
+        for leg in ax.artists + [ax.get_legend()]
+        if not leg.get_title().get_text()
+    ]
+    naive = "w/o bidirectional & auxiliary (naive) (n=1)"
+    assert list(legends[0]) == ["IBC (n=2)", naive] and list(legends[1]) == [naive]
+    assert legends[0][naive] == legends[1][naive] != legends[0]["IBC (n=2)"]
+    published = tabletop.get_legend()  # beside the panels: the published marks of both tasks
+    assert [t.get_text() for t in published.get_texts()][0] == "published: naive reset-free SAC (EARL, RISC)"
+
 
 # ---- signals: the runs checkpoint, none is left running, none is reported as failed -----------
 def default_signals():
