@@ -658,10 +658,10 @@ def fmt_over_seeds(vals: np.ndarray) -> str:
     return f"{np.mean(vals):.2f} [{vals.min():.2f}–{vals.max():.2f}] (n={len(vals)})" if len(vals) else "—"
 
 
-def draw_published(ax, env_id: str, x_max: float) -> None:
+def draw_published(ax, env_id: str, x_max: float) -> list:
     """The published success rates of PUBLISHED as marks with bars over their range, side by side
-    around 1M steps, and around 2M steps when the runs' axis reaches that far."""
-    entries = PUBLISHED.get(env_id, [])
+    around 1M steps, and around 2M steps when the runs' axis reaches that far; returns the marks."""
+    entries, marks = PUBLISHED.get(env_id, []), []
     x_max = max(x_max, 1_000_000)
     for k, ((method, sources, by_step), marker) in enumerate(zip(entries, "sDv^<>")):
         steps = [s for s in sorted(by_step) if s <= x_max]
@@ -670,7 +670,7 @@ def draw_published(ax, env_id: str, x_max: float) -> None:
         xs = [s + (k - (len(entries) - 1) / 2) * 0.012 * x_max for s in steps]
         lows, highs = (np.array([by_step[s][j] for s in steps]) for j in (0, 1))
         mids = (lows + highs) / 2
-        ax.errorbar(
+        mark = ax.errorbar(
             xs,
             mids,
             yerr=[mids - lows, highs - mids],
@@ -681,6 +681,8 @@ def draw_published(ax, env_id: str, x_max: float) -> None:
             lw=1,
             label=f"published: {method.split(',')[0]} ({sources})",
         )
+        marks.append(mark)
+    return marks
 
 
 def plot(runs: list[Run], args: Args) -> None:
@@ -723,6 +725,7 @@ def plot(runs: list[Run], args: Args) -> None:
         )
     else:
         table.append(f"{label.capitalize()}, mean over seeds [95 % bootstrap CI] (n = seeds with data at that step).\n")
+    published = {}  # the published marks of every panel, by label, for the legend beside them
     for ax, env_id in zip(axes[0], env_ids):
         budget = next(r.total_timesteps for r in runs if r.env_id == env_id)
         marks = list(EARL_MARKS) if earl else [int(budget * f) for f in (0.25, 0.5, 1.0)]
@@ -748,7 +751,7 @@ def plot(runs: list[Run], args: Args) -> None:
             color = f"C{variants.index(variant)}"
             (line,) = ax.plot(steps, mean, color=color, label=f"{VARIANT_LABELS[variant]} (n={len(cs)})")
             lines.append(line)
-            ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
+            ax.fill_between(steps, lo, hi, color=color, alpha=0.2)
             cells = []
             for m in marks:
                 vals = np.array([c[metric][c["step"] <= m][-1] for c in cs if c["step"][-1] >= m])
@@ -769,7 +772,8 @@ def plot(runs: list[Run], args: Args) -> None:
                 label_w = f"{VARIANT_LABELS[variant]}, mean of the last {EARL_WINDOW // 1000}k steps' evals"
                 table.append(f"| {label_w} | " + " | ".join(cells) + " |")
         if earl:
-            draw_published(ax, env_id, x_max)
+            for mark in draw_published(ax, env_id, x_max):
+                published.setdefault(mark.get_label(), mark)
             for method, sources, by_step in PUBLISHED.get(env_id, []):
                 cells = [fmt_range(*by_step[m]) if m == 1_000_000 and m in by_step else "—" for m in marks]
                 table.append(f"| published: {method} ({sources}) | " + " | ".join(cells) + " |")
@@ -783,16 +787,11 @@ def plot(runs: list[Run], args: Args) -> None:
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel(label)
     if earl:  # beside the panels, the published marks of every panel (they sit where the curves end)
-        marks = {}
-        for ax in axes[0]:
-            for handle, text in zip(*ax.get_legend_handles_labels()):
-                if text.startswith("published:"):
-                    marks.setdefault(text, handle)
         if axes[0][-1].get_legend() is not None:  # a second legend replaces the first: keep it drawn
             axes[0][-1].add_artist(axes[0][-1].get_legend())
         axes[0][-1].legend(
-            handles=list(marks.values()),
-            labels=list(marks),
+            handles=list(published.values()),
+            labels=list(published),
             fontsize=7,
             loc="center left",
             bbox_to_anchor=(1.02, 0.5),

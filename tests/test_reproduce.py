@@ -370,9 +370,26 @@ def test_plot_from_the_committed_eval_files_redraws_the_committed_table(tmp_path
     assert (tmp_path / "ablation.png").stat().st_size > 10_000
 
 
-@pytest.mark.parametrize("scale, published_steps", [("cpu", [1_000_000]), ("paper", [1_000_000, 2_000_000])])
-def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_steps, tmp_path, monkeypatch):
+@pytest.fixture
+def saved_figures(monkeypatch):
+    """The figures reproduce saves, kept for a look at their artists (they are still written)."""
     import matplotlib.figure
+
+    saved, savefig = [], matplotlib.figure.Figure.savefig
+    monkeypatch.setattr(
+        matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: (saved.append(fig), savefig(fig, *a, **k))
+    )
+    return saved
+
+
+def curve_legends(ax) -> list:
+    """A panel's legends of its own curves: all but the one titled with the published sources."""
+    return [leg for leg in ax.artists + [ax.get_legend()] if not leg.get_title().get_text()]
+
+
+@pytest.mark.parametrize("scale, published_steps", [("cpu", [1_000_000]), ("paper", [1_000_000, 2_000_000])])
+def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_steps, tmp_path, saved_figures):
+    import matplotlib.container
 
     evals = tmp_path / "eval"
     evals.mkdir()
@@ -392,11 +409,6 @@ def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_step
     # evaluation between 250k and 1M
     write(f"SawyerDoor__naive__{scale}__s3", (0, 250_000, 480_000), (0, 1.0, 1.0))
     write(f"TabletopManipulation__naive__{scale}__s3", (0, 250_000, 1_000_000), (0, 1.0, 1.0))
-    saved = []
-    savefig = matplotlib.figure.Figure.savefig
-    monkeypatch.setattr(
-        matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: (saved.append(fig), savefig(fig, *a, **k))
-    )
     reproduce.main(
         [
             "--figure",
@@ -436,7 +448,7 @@ def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_step
             assert f"| published: {method} ({sources}) | — | — | {value} |" in section
     assert "| published: naive reset-free SAC (EARL, RISC) | — | — | 0.08–0.22 |" in table
     assert "| published: RISC, demo-free state of the art (RISC) | — | — | 0.99 |" in table
-    (fig,) = saved
+    (fig,) = saved_figures
     legend = fig.axes[-1].get_legend()
     texts = [t.get_text() for t in legend.get_texts()]
     assert "published: naive reset-free SAC (EARL, RISC)" in texts and "published: RISC (RISC)" in texts
@@ -451,44 +463,36 @@ def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_step
             assert list(ys) == pytest.approx([sum(by_step[s]) / 2 for s in published_steps])
 
     for ax in fig.axes:  # each panel's own curves, with their seeds, in a legend of their own
-        (curves,) = [a for a in ax.artists + [ax.get_legend()] if not a.get_title().get_text()]
+        (curves,) = curve_legends(ax)
         naive = "w/o bidirectional & auxiliary (naive) (n=3)"
         assert [t.get_text() for t in curves.get_texts()] == ["IBC (n=2)", naive]
 
 
-def test_earl_figure_legends_each_panel_and_keeps_each_variants_colour(tmp_path, monkeypatch):
+def test_earl_figure_legends_each_panel_and_keeps_each_variants_colour(tmp_path, saved_figures):
     """A variant that only one panel has (naive on the door here) is in that panel's legend, the
     seeds (n) are each panel's own, and a variant has the same colour on every panel."""
-    import matplotlib.figure
-
     evals = tmp_path / "eval"
     evals.mkdir()
-    runs = {
-        "SawyerDoor__ibc__cpu__s1": 1,
-        "SawyerDoor__ibc__cpu__s2": 1,
-        "SawyerDoor__naive__cpu__s1": 1,
-        "TabletopManipulation__naive__cpu__s1": 1,
-    }
+    runs = (
+        "SawyerDoor__ibc__cpu__s1",
+        "SawyerDoor__ibc__cpu__s2",
+        "SawyerDoor__naive__cpu__s1",
+        "TabletopManipulation__naive__cpu__s1",
+    )
     for name in runs:
         (evals / f"{name}.csv").write_text(
             "step,wall_seconds,success_rate,return,deployed_policy_metric\n0,1,0,-10,0\n500000,2,0.5,-5,250000\n"
         )
-    saved = []
-    savefig = matplotlib.figure.Figure.savefig
-    monkeypatch.setattr(
-        matplotlib.figure.Figure, "savefig", lambda fig, *a, **k: (saved.append(fig), savefig(fig, *a, **k))
-    )
     reproduce.main(
         ["--figure", "earl", "--scale", "cpu", "--seeds", "1", "2", "--plot", "--from", str(evals)]
         + ["--figures-dir", str(tmp_path / "figures")]
     )
-    (fig,) = saved
+    (fig,) = saved_figures
     door, tabletop = fig.axes
     legends = [
         {t.get_text(): h.get_color() for t, h in zip(leg.get_texts(), leg.legend_handles)}
         for ax in (door, tabletop)
-        for leg in ax.artists + [ax.get_legend()]
-        if not leg.get_title().get_text()
+        for leg in curve_legends(ax)
     ]
     naive = "w/o bidirectional & auxiliary (naive) (n=1)"
     assert list(legends[0]) == ["IBC (n=2)", naive] and list(legends[1]) == [naive]
