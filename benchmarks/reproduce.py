@@ -815,23 +815,37 @@ def plot(runs: list[Run], args: Args) -> None:
 
 
 def run_summaries(curves: dict, threshold: float = 0.9) -> list:
-    """The table's lines on each run apart: how far it got, its first evaluation at or above
-    ``threshold``, how many of its evaluations from then on stayed there (a mean over seeds
-    hides a policy that falls back), its last evaluation, and the deployed-policy metric D(A)
-    at its last step (where the eval.csv has it)."""
+    """The table's lines on each run apart: how far it got; its first evaluation above 0 and its
+    first at or above ``threshold``, and how many of its evaluations from then on stayed there (a
+    mean over seeds hides a policy that falls back); its best evaluation; its mean evaluation over
+    the second half of its budget and over its last twentieth (a policy that swings from one
+    evaluation to the next is judged better by a mean than by its last value); its last
+    evaluation, and the deployed-policy metric D(A) at its last step (where the eval.csv has it)."""
     lines = [
         "\n## Each run\n",
-        f"| run | steps | first eval ≥ {threshold} | evals ≥ {threshold} from then on | last eval "
+        "Means over evaluations: from half the run's budget on (— until it gets there), and over its last "
+        "twentieth of the budget up to the step it reached (50k steps of a 1M budget).\n",
+        f"| run | steps | first eval > 0 | first eval ≥ {threshold} | evals ≥ {threshold} from then on "
+        "| best eval (step) | mean eval from half the budget | mean eval over the last twentieth | last eval "
         "| D(A) at the last step |",
-        "|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for run, c in curves.items():
         success, steps = c["success_rate"], c["step"].astype(int)
+        some = np.flatnonzero(success > 0)
+        first_some = f"{steps[some[0]]:,} ({success[some[0]]:.2f})" if len(some) else "never"
         above = np.flatnonzero(success >= threshold)
         first = f"{steps[above[0]]:,}" if len(above) else "never"
         held = f"{int(np.sum(success[above[0] :] >= threshold))} of {len(success) - above[0]}" if len(above) else "—"
+        best = int(np.argmax(success))  # the first of the best, where several tie
+        second_half = success[steps >= run.total_timesteps // 2]
+        from_half = f"{second_half.mean():.2f}" if len(second_half) else "—"
+        last = f"{success[steps > steps[-1] - run.total_timesteps // 20].mean():.2f}"
         metric = f"{c['deployed_policy_metric'][-1]:,.0f}" if "deployed_policy_metric" in c else "—"
-        lines.append(f"| `{run.name}` | {steps[-1]:,} | {first} | {held} | {success[-1]:.2f} | {metric} |")
+        lines.append(
+            f"| `{run.name}` | {steps[-1]:,} | {first_some} | {first} | {held} | {success[best]:.2f} ({steps[best]:,}) "
+            f"| {from_half} | {last} | {success[-1]:.2f} | {metric} |"
+        )
     return lines
 
 

@@ -242,14 +242,42 @@ def test_each_run_row_counts_the_evaluations_that_held_after_the_first_success()
     curves = {
         runs[0]: {
             "step": steps,
-            "success_rate": np.array([0, 0.5, 0.95, 0.1, 1.0, 0.3]),
+            "success_rate": np.array([0, 0.5, 0.95, 0.1, 1.0, 0.35]),
             "deployed_policy_metric": steps,
         },
         runs[1]: {"step": steps[:3], "success_rate": np.array([0, 0.2, 0.85])},  # never there, no D(A) column
     }
     lines = reproduce.run_summaries(curves)
-    assert lines[-2] == f"| `{runs[0].name}` | 50 | 20 | 2 of 4 | 0.30 | 50 |"
-    assert lines[-1] == f"| `{runs[1].name}` | 20 | never | — | 0.85 | — |"
+    # the runs are far from half their budget: no mean from there, and the last twentieth is all of it
+    assert lines[-2] == f"| `{runs[0].name}` | 50 | 10 (0.50) | 20 | 2 of 4 | 1.00 (40) | — | 0.48 | 0.35 | 50 |"
+    assert lines[-1] == f"| `{runs[1].name}` | 20 | 10 (0.20) | never | — | 0.85 (20) | — | 0.35 | 0.85 | — |"
+
+
+def test_each_run_row_means_the_evals_from_half_the_budget_and_over_the_last_twentieth():
+    (run,) = reproduce.main(
+        [
+            "--figure",
+            "earl",
+            "--scale",
+            "cpu",
+            "--env-ids",
+            "SawyerDoor",
+            "--variants",
+            "ibc",
+            "--seeds",
+            "1",
+            "--dry-run",
+        ]
+    )
+    budget = run.total_timesteps
+    steps = np.array([0, budget // 4, budget // 2, budget // 2 + 1, budget - budget // 20, budget - 1, budget])
+    success = np.array([0, 0, 0.2, 0.4, 0.6, 0.8, 1.0])  # never above 0 until a quarter, best at the end
+    (row,) = reproduce.run_summaries({run: {"step": steps, "success_rate": success}})[-1:]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[2] == f"{budget // 2:,} (0.20)"  # the first above 0
+    assert cells[5] == f"1.00 ({budget:,})"
+    assert cells[6] == "0.60"  # from half the budget on: 0.2, 0.4, 0.6, 0.8, 1.0
+    assert cells[7] == "0.90"  # the last twentieth, its left edge left out: 0.8, 1.0
 
 
 def test_the_attempts_table_gives_forward_success_and_the_auxiliary_share_per_tenth_of_the_budget(tmp_path, capsys):
