@@ -41,7 +41,11 @@ writes ``<figures-dir>/<figure>_curriculum.png``: per env, one run's curriculum 
 over the task's geometry and their distances to the targets over the run (``plot_curriculum``).
 Where runs have an ``attempts.csv`` (with ``--from DIR``, ``DIR/<run-name>.attempts.csv``), the
 table's "Attempts" section gives, per tenth of the budget, how often forward attempts reached
-their goal and the auxiliary agent's share (``attempt_summaries``).
+their goal and the auxiliary agent's share (``attempt_summaries``), and, for runs with a
+curriculum, its goals' distances to their targets (``curriculum_distances``).
+
+``--export DIR`` copies the runs' logs into DIR under the names ``--from`` reads, to commit a
+snapshot of runs that are still going (``export``).
 """
 
 from __future__ import annotations
@@ -226,6 +230,11 @@ class Args:
     from_dir: Annotated[Optional[str], tyro.conf.arg(name="from", metavar="DIR")] = None
     """--plot: read DIR/<run-name>.csv (the eval files kept with the figures, e.g. figures/ablation_eval)
     instead of <runs-dir>/<run-name>/eval.csv"""
+    export: Annotated[Optional[str], tyro.conf.arg(metavar="DIR")] = None
+    """copy each run's logs into DIR under the names --from reads (<run-name>.csv, .attempts.csv,
+    .run_config.json, _curriculum.jsonl, or .curriculum.csv: the curriculum distances from tensorboard's
+    events, for runs of code that wrote no curriculum.jsonl), e.g. to commit a snapshot of running
+    runs; a run whose eval.csv in DIR reaches further than its own is left as it is"""
     timeout_min: int = 24 * 60
     """slurm: time limit of one task, minutes"""
     partition: Optional[str] = None
@@ -890,6 +899,111 @@ def read_attempts_csv(path: str) -> dict:
     return dict(zip(("step", "auxiliary", "succeeded", "length"), (np.array(col) for col in zip(*rows))))
 
 
+CURRICULUM_CSV_HEADER = "step,cost,forward_distance,auxiliary_distance"
+
+
+def tensorboard_curriculum(run_dir: str) -> dict:
+    """The curriculum/* scalars of a run's tensorboard events as arrays ``step``, ``cost``,
+    ``forward_distance`` and ``auxiliary_distance`` ({} where there are none): for runs of code
+    that wrote no curriculum.jsonl.  A resumed run writes a new events file and logs again the
+    steps after its checkpoint, so each file (in the order they were started) replaces what the
+    earlier ones hold from its own first step on."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    def started(path):  # events.out.tfevents.<unix time>.<host>.<pid>.<n>
+        parts = os.path.basename(path).split(".")
+        return (int(parts[3]) if len(parts) > 3 and parts[3].isdigit() else 0, path)
+
+    rows = {}  # step -> (cost, forward distance, auxiliary distance)
+    for path in sorted(glob.glob(os.path.join(run_dir, "events.out.tfevents.*")), key=started):
+        events = EventAccumulator(path, size_guidance={"scalars": 0, "images": 1, "tensors": 1, "histograms": 1})
+        try:
+            events.Reload()
+        except Exception as err:  # a file cut short by a crash still has its earlier records
+            print(f"warning: {path}: read up to an error ({err})", file=sys.stderr)
+        tags = events.Tags().get("scalars", [])
+        if not all(f"curriculum/{k}" in tags for k in ("cost", "forward_distance", "auxiliary_distance")):
+            continue
+        by_tag = {
+            k: {e.step: e.value for e in events.Scalars(f"curriculum/{k}")}
+            for k in ("cost", "forward_distance", "auxiliary_distance")
+        }
+        steps = sorted(set.intersection(*(set(v) for v in by_tag.values())))
+        if steps:
+            rows = {s: r for s, r in rows.items() if s < steps[0]}
+            rows.update(
+                {s: tuple(by_tag[k][s] for k in ("cost", "forward_distance", "auxiliary_distance")) for s in steps}
+            )
+    if not rows:
+        return {}
+    steps = sorted(rows)
+    columns = list(zip(*(rows[s] for s in steps)))
+    return {"step": np.array(steps, dtype=float)} | {
+        k: np.array(c) for k, c in zip(("cost", "forward_distance", "auxiliary_distance"), columns)
+    }
+
+
+def curriculum_distances(run: Run, args: Args) -> dict:
+    """A run's curriculum updates as arrays ``step``, ``forward_distance`` (the mean over ρ_tar's
+    targets of the forward goal's distance to its target) and ``auxiliary_distance`` (the same for
+    the auxiliary goals and ρ_0's states), both divided by the task's largest goal distance: from
+    its curriculum.jsonl, else from its tensorboard events (under --from: ``<run-name>.curriculum.csv``,
+    what --export wrote from them).  {} where the run has neither (a variant without a curriculum)."""
+    records = run_bookkeeping.read_curriculum_log(curriculum_path(run, args))
+    if records:
+        return {"step": np.array([r["step"] for r in records], dtype=float)} | {
+            k: np.array([r["stats"][k] for r in records], dtype=float)
+            for k in ("forward_distance", "auxiliary_distance")
+        }
+    if args.from_dir:
+        return read_eval_csv(os.path.join(args.from_dir, f"{run.name}.curriculum.csv"))
+    return tensorboard_curriculum(os.path.join(args.runs_dir, run.name))
+
+
+def export(runs: list[Run], args: Args) -> None:
+    """--export DIR: each run's logs copied into DIR under the names --from reads, each file written
+    under a temporary name and then renamed.  A run whose eval.csv in DIR reaches a later step than
+    its own (a run restarted from step 0 after its checkpoints were lost) is left as it is."""
+    os.makedirs(args.export, exist_ok=True)
+    copied = 0
+    for run in runs:
+        run_dir = os.path.join(args.runs_dir, run.name)
+        own = read_eval_csv(os.path.join(run_dir, "eval.csv"))
+        if not own:
+            continue
+        kept = read_eval_csv(os.path.join(args.export, f"{run.name}.csv"))
+        if kept and kept["step"][-1] > own["step"][-1]:
+            print(
+                f"kept {args.export}/{run.name}.csv: it reaches step {kept['step'][-1]:,.0f}, the run only "
+                f"{own['step'][-1]:,.0f}",
+                flush=True,
+            )
+            continue
+        names = {
+            "eval.csv": f"{run.name}.csv",
+            "attempts.csv": f"{run.name}.attempts.csv",
+            "run_config.json": f"{run.name}.run_config.json",
+            run_bookkeeping.CURRICULUM_LOG: f"{run.name}_curriculum.jsonl",
+        }
+        for source, target in names.items():
+            if os.path.exists(os.path.join(run_dir, source)):
+                with open(os.path.join(run_dir, source)) as f:
+                    run_bookkeeping.write_atomic(os.path.join(args.export, target), f.read())
+        if not os.path.exists(os.path.join(run_dir, run_bookkeeping.CURRICULUM_LOG)):
+            c = tensorboard_curriculum(run_dir)
+            if c:
+                rows = zip(*(c[k] for k in CURRICULUM_CSV_HEADER.split(",")))
+                text = (
+                    CURRICULUM_CSV_HEADER
+                    + "\n"
+                    + "".join(f"{int(r[0])},{float(r[1])!r},{float(r[2])!r},{float(r[3])!r}\n" for r in rows)
+                )
+                run_bookkeeping.write_atomic(os.path.join(args.export, f"{run.name}.curriculum.csv"), text)
+        copied += 1
+        print(f"exported {run.name}: {own['step'][-1]:,.0f} steps", flush=True)
+    print(f"exported {copied} of {len(runs)} runs into {args.export}", flush=True)
+
+
 # An attempt's rows, per tenth of the budget.  A forward attempt "met at its first step" succeeded
 # after one step: its goal was met already, or all but (draw_goal's fallback goal can be met at
 # the start; the released code does the same).  Such attempts cost a step each but can be half
@@ -901,6 +1015,12 @@ ATTEMPT_ROWS = (
     ("forward: met at the first step", "the share of all forward attempts"),
     ("auxiliary: share of attempts", "the auxiliary agent's share of the attempts that ran"),
     ("auxiliary: share of steps", "the auxiliary agent's share of the env steps"),
+)
+# and, for runs with a curriculum, its goals' distances (curriculum_distances), mean over the
+# curriculum updates in the tenth
+CURRICULUM_ROWS = (
+    ("curriculum: forward goals to targets", "forward_distance"),
+    ("curriculum: auxiliary goals to ρ_0", "auxiliary_distance"),
 )
 
 
@@ -923,18 +1043,26 @@ def attempt_cells(a: dict, inside: np.ndarray) -> list:
 
 def attempt_summaries(runs: list[Run], args: Args, bins: int = 10) -> list:
     """The table's lines on the runs' attempts, from their attempts.csv, per tenth of the budget
-    (ATTEMPT_ROWS).  The switching rule runs the auxiliary agent only after a failed forward
+    (ATTEMPT_ROWS), and on their curriculum goals' distances where they have a curriculum
+    (CURRICULUM_ROWS).  The switching rule runs the auxiliary agent only after a failed forward
     attempt, so its share falls towards 0 as forward attempts succeed: the paper's claim that the
     auxiliary agent fades out (Fig. fb-ratio).  [] when no run has an attempt log."""
     logs = {r: read_attempts_csv(attempts_path(r, args)) for r in runs}
     logs = {r: a for r, a in logs.items() if a}
     if not logs:
         return []
+    distances = {r: curriculum_distances(r, args) for r in logs}
     lines = ["\n## Attempts\n", "Per tenth of the budget, attempts by the step they ended:\n"]
     lines += [f"- {label}: {meaning}" for label, meaning in ATTEMPT_ROWS]
+    if any(distances.values()):
+        lines.append(
+            "\nand, for runs with a curriculum, its goals' distances, each a mean over the tenth's curriculum "
+            "updates: the forward goals' mean distance to their targets (ρ_tar's points), and the auxiliary goals' "
+            "mean distance to theirs (the goals of ρ_0's states), divided by the task's largest goal distance.\n"
+        )
     lines.append(
-        "\nA cell is — where the run has no attempt in that tenth; '(to N)' marks the tenth in which a run's "
-        "attempt log ends, more than one attempt's length before the tenth's end.\n"
+        "\nA cell is — where the run has no attempt (or curriculum update) in that tenth; '(to N)' marks the tenth "
+        "in which a run's attempt log ends, more than one attempt's length before the tenth's end.\n"
     )
     for env_id in dict.fromkeys(r.env_id for r in logs):
         budget = next(r.total_timesteps for r in logs if r.env_id == env_id)
@@ -956,9 +1084,22 @@ def attempt_summaries(runs: list[Run], args: Args, bins: int = 10) -> list:
                     continue
                 until = f" (to {fmt_steps(reach)})" if low < reach < high - longest else ""
                 columns.append([cell + until for cell in attempt_cells(a, inside)])
-            for i, (label, _) in enumerate(ATTEMPT_ROWS):
+            rows = [(label, [column[i] for column in columns]) for i, (label, _) in enumerate(ATTEMPT_ROWS)]
+            c = distances[run]
+            if c:
+                # its log ends inside a tenth where it ends more than the usual gap between updates before the edge
+                reach = int(c["step"].max())
+                gap = int(np.median(np.diff(c["step"]))) if len(c["step"]) > 1 else 0
+                for label, key in CURRICULUM_ROWS:
+                    cells = []
+                    for low, high in zip(edges, edges[1:]):
+                        inside = (c["step"] > low) & (c["step"] <= high)
+                        until = f" (to {fmt_steps(reach)})" if low < reach < high - gap else ""
+                        cells.append(f"{c[key][inside].mean():.2f}{until}" if inside.any() else "—")
+                    rows.append((label, cells))
+            for i, (label, cells) in enumerate(rows):
                 name = f"`{run.name}`" if i == 0 else ""
-                lines.append(f"| {name} | {label} | " + " | ".join(column[i] for column in columns) + " |")
+                lines.append(f"| {name} | {label} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -1092,12 +1233,18 @@ def sweep(args: Args):
     if args.from_dir is not None and not os.path.isdir(args.from_dir):
         print(f"error: --from {args.from_dir}: no such directory", file=sys.stderr)
         sys.exit(2)
+    if args.export is not None and args.plot:
+        print("error: --export copies the runs' logs and --plot draws them: one at a time", file=sys.stderr)
+        sys.exit(2)
     if args.dry_run:
         for r in runs:
             print(shlex.join(r.command))
         return runs
     if args.plot:
         plot(runs, args)
+        return runs
+    if args.export is not None:
+        export(runs, args)
         return runs
     if os.path.basename(os.path.abspath(args.runs_dir)) != "runs":
         print(

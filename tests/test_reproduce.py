@@ -327,6 +327,75 @@ def test_the_attempts_table_gives_forward_success_and_the_auxiliary_share_per_te
     assert "cannot be read" in capsys.readouterr().err
 
 
+def write_curriculum_events(run_dir, started, rows):
+    """A tensorboard events file in run_dir named as started at unix time ``started``, with the
+    curriculum scalars of ``rows`` ((step, forward distance), the cost and the auxiliary distance
+    derived from it) and an SPS scalar."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    scratch = run_dir / f"scratch{started}"
+    writer = SummaryWriter(str(scratch))
+    for step, forward in rows:
+        writer.add_scalar("curriculum/cost", 10 * forward, step)
+        writer.add_scalar("curriculum/forward_distance", forward, step)
+        writer.add_scalar("curriculum/auxiliary_distance", forward / 2, step)
+        writer.add_scalar("charts/SPS", 99.0, step)
+    writer.close()
+    (path,) = scratch.glob("events.out.tfevents.*")
+    path.rename(run_dir / f"events.out.tfevents.{started}.host.{started}.0")
+    scratch.rmdir()
+
+
+def test_tensorboard_curriculum_lets_each_resumed_file_replace_the_earlier_from_its_first_step(tmp_path):
+    # the first start logged to step 400; the run resumed from a checkpoint at 250 and logged 300
+    # and 500 again (a file started later at unix time 1000, which sorts before 999 as text)
+    write_curriculum_events(tmp_path, 999, [(100, 0.1), (200, 0.2), (300, 0.3), (400, 0.4)])
+    write_curriculum_events(tmp_path, 1000, [(300, 0.33), (500, 0.55)])
+    c = reproduce.tensorboard_curriculum(str(tmp_path))
+    assert c["step"].tolist() == [100, 200, 300, 500]
+    assert np.allclose(c["forward_distance"], [0.1, 0.2, 0.33, 0.55])
+    assert np.allclose(c["auxiliary_distance"], [0.05, 0.1, 0.165, 0.275])
+    assert np.allclose(c["cost"], [1, 2, 3.3, 5.5])
+    assert reproduce.tensorboard_curriculum(str(tmp_path / "nowhere")) == {}
+
+
+def test_export_copies_each_runs_logs_under_the_names_plot_from_reads(tmp_path, capsys):
+    grid = ["--figure", "earl", "--scale", "cpu", "--env-ids", "SawyerDoor", "--seeds", "1", "2"]
+    runs = reproduce.main(grid + ["--variants", "ibc", "--dry-run"])
+    header = "step,wall_seconds,success_rate,return,deployed_policy_metric,auxiliary_ratio\n"
+    for run, last in zip(runs, (20_000, 10_000)):
+        d = tmp_path / "runs" / run.name
+        d.mkdir(parents=True)
+        (d / "eval.csv").write_text(header + "".join(f"{s},1.0,0.5,-1,{s},0.5\n" for s in range(0, last + 1, 5000)))
+        (d / "attempts.csv").write_text("step,mode,succeeded,length\n200,forward,0,200\n250,auxiliary,1,50\n")
+        (d / "run_config.json").write_text('{"seed": %d}' % run.seed)
+    distances = [(10_000, 0.1), (30_000, 0.2), (50_000, 0.3), (70_000, 0.4), (90_000, 0.5), (110_000, 0.6)]
+    write_curriculum_events(tmp_path / "runs" / runs[0].name, 999, distances + [(130_000, 0.7), (150_000, 0.8)])
+    snapshot = tmp_path / "snapshot"
+    snapshot.mkdir()
+    # seed 2's snapshot reaches further than its run (a run restarted after its checkpoints were lost)
+    (snapshot / f"{runs[1].name}.csv").write_text(header + "0,1.0,0,-1,0,0.5\n30000,1.0,1,-1,0,0.5\n")
+    reproduce.main(grid + ["--variants", "ibc", "--runs-dir", str(tmp_path / "runs"), "--export", str(snapshot)])
+    out = capsys.readouterr().out
+    assert f"kept {snapshot}/{runs[1].name}.csv: it reaches step 30,000, the run only 10,000" in out
+    assert sorted(os.listdir(snapshot)) == sorted(
+        [f"{runs[0].name}{suffix}" for suffix in (".csv", ".attempts.csv", ".run_config.json", ".curriculum.csv")]
+        + [f"{runs[1].name}.csv"]
+    )
+    source = tmp_path / "runs" / runs[0].name
+    assert (snapshot / f"{runs[0].name}.csv").read_text() == (source / "eval.csv").read_text()
+    assert (snapshot / f"{runs[1].name}.csv").read_text().endswith("30000,1.0,1,-1,0,0.5\n")
+    # the snapshot draws as the runs do, its curriculum distances in the attempts table
+    reproduce.main(grid + ["--variants", "ibc", "--plot", "--from", str(snapshot), "--figures-dir", str(tmp_path)])
+    table = (tmp_path / "earl.md").read_text().splitlines()
+    rest = " — |" * 8
+    assert "|  | curriculum: forward goals to targets | 0.30 | 0.70 (to 150k) |" + rest in table
+    assert "|  | curriculum: auxiliary goals to ρ_0 | 0.15 | 0.35 (to 150k) |" + rest in table
+    with pytest.raises(SystemExit) as e:
+        reproduce.main(grid + ["--plot", "--export", str(snapshot)])
+    assert e.value.code == 2
+
+
 def test_step_counts_in_column_headers():
     assert [reproduce.fmt_steps(n) for n in (0, 500, 12_500, 680_914, 999_600, 1_000_000, 1_500_000)] == [
         "0",
