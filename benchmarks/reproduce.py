@@ -651,11 +651,25 @@ def bootstrap_ci(values: np.ndarray) -> tuple:
     return m, float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
-def eval_path(run: Run, args: Args) -> str:
-    """Where a run's evaluations are: its own eval.csv, or the copy kept under --from."""
+# A run's logs, by their names in its directory, and the suffix after <run-name> of each one's copy
+# under --from (what --export writes)
+KEPT_NAMES = {
+    "eval.csv": ".csv",
+    "attempts.csv": ".attempts.csv",
+    "run_config.json": ".run_config.json",
+    run_bookkeeping.CURRICULUM_LOG: "_curriculum.jsonl",
+}
+# and, under --from, the curriculum distances that --export took from tensorboard's events (for
+# runs of code that wrote no curriculum.jsonl)
+TENSORBOARD_CURRICULUM = ".curriculum.csv"
+CURRICULUM_SCALARS = ("cost", "forward_distance", "auxiliary_distance")
+
+
+def log_path(run: Run, args: Args, log: str) -> str:
+    """Where one of a run's logs (a key of KEPT_NAMES) is: in its directory, or the copy kept under --from."""
     if args.from_dir:
-        return os.path.join(args.from_dir, f"{run.name}.csv")
-    return os.path.join(args.runs_dir, run.name, "eval.csv")
+        return os.path.join(args.from_dir, run.name + KEPT_NAMES[log])
+    return os.path.join(args.runs_dir, run.name, log)
 
 
 def fmt_range(low: float, high: float) -> str:
@@ -709,7 +723,7 @@ def plot(runs: list[Run], args: Args) -> None:
         if args.figure == "auxiliary-ratio"
         else ("success_rate", "eval success rate")
     )
-    curves = {r: read_eval_csv(eval_path(r, args)) for r in runs}
+    curves = {r: read_eval_csv(log_path(r, args, "eval.csv")) for r in runs}
     curves = {r: c for r, c in curves.items() if c and metric in c}
     if not curves:
         where = f"{args.from_dir}/<run-name>.csv" if args.from_dir else f"{args.runs_dir}/<run-name>/eval.csv"
@@ -858,14 +872,6 @@ def run_summaries(curves: dict, threshold: float = 0.9) -> list:
     return lines
 
 
-def attempts_path(run: Run, args: Args) -> str:
-    """Where a run's attempt log is: its own attempts.csv, or the copy kept under --from as
-    ``<run-name>.attempts.csv``."""
-    if args.from_dir:
-        return os.path.join(args.from_dir, f"{run.name}.attempts.csv")
-    return os.path.join(args.runs_dir, run.name, "attempts.csv")
-
-
 def read_attempts_csv(path: str) -> dict:
     """An attempts.csv (step,mode,succeeded,length; one row per attempt, at the step it ended) as
     arrays: ``step``, ``auxiliary`` (the auxiliary agent's attempt), ``succeeded`` and ``length``
@@ -899,22 +905,20 @@ def read_attempts_csv(path: str) -> dict:
     return dict(zip(("step", "auxiliary", "succeeded", "length"), (np.array(col) for col in zip(*rows))))
 
 
-CURRICULUM_CSV_HEADER = "step,cost,forward_distance,auxiliary_distance"
-
-
 def tensorboard_curriculum(run_dir: str) -> dict:
-    """The curriculum/* scalars of a run's tensorboard events as arrays ``step``, ``cost``,
-    ``forward_distance`` and ``auxiliary_distance`` ({} where there are none): for runs of code
-    that wrote no curriculum.jsonl.  A resumed run writes a new events file and logs again the
-    steps after its checkpoint, so each file (in the order they were started) replaces what the
-    earlier ones hold from its own first step on."""
+    """The curriculum/* scalars of a run's tensorboard events (CURRICULUM_SCALARS) as arrays, with
+    ``step`` ({} where there are none): for runs of code that wrote no curriculum.jsonl.  A resumed
+    run writes a new events file and logs again what follows its checkpoint, so each file (in the
+    order they were started) replaces what the earlier ones hold from its own first step on (of any
+    scalar: its first curriculum update may come later), as a resumed run drops the records of its
+    csv logs after the checkpoint."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     def started(path):  # events.out.tfevents.<unix time>.<host>.<pid>.<n>
         parts = os.path.basename(path).split(".")
         return (int(parts[3]) if len(parts) > 3 and parts[3].isdigit() else 0, path)
 
-    rows = {}  # step -> (cost, forward distance, auxiliary distance)
+    rows = {}  # step -> the CURRICULUM_SCALARS at that update
     for path in sorted(glob.glob(os.path.join(run_dir, "events.out.tfevents.*")), key=started):
         events = EventAccumulator(path, size_guidance={"scalars": 0, "images": 1, "tensors": 1, "histograms": 1})
         try:
@@ -922,24 +926,19 @@ def tensorboard_curriculum(run_dir: str) -> dict:
         except Exception as err:  # a file cut short by a crash still has its earlier records
             print(f"warning: {path}: read up to an error ({err})", file=sys.stderr)
         tags = events.Tags().get("scalars", [])
-        if not all(f"curriculum/{k}" in tags for k in ("cost", "forward_distance", "auxiliary_distance")):
+        first = min((events.Scalars(t)[0].step for t in tags if events.Scalars(t)), default=None)
+        if first is None:
             continue
-        by_tag = {
-            k: {e.step: e.value for e in events.Scalars(f"curriculum/{k}")}
-            for k in ("cost", "forward_distance", "auxiliary_distance")
-        }
-        steps = sorted(set.intersection(*(set(v) for v in by_tag.values())))
-        if steps:
-            rows = {s: r for s, r in rows.items() if s < steps[0]}
-            rows.update(
-                {s: tuple(by_tag[k][s] for k in ("cost", "forward_distance", "auxiliary_distance")) for s in steps}
-            )
+        rows = {step: row for step, row in rows.items() if step < first}
+        if all(f"curriculum/{k}" in tags for k in CURRICULUM_SCALARS):
+            by_tag = [{e.step: e.value for e in events.Scalars(f"curriculum/{k}")} for k in CURRICULUM_SCALARS]
+            for step in set.intersection(*(set(v) for v in by_tag)):
+                rows[step] = tuple(v[step] for v in by_tag)
     if not rows:
         return {}
     steps = sorted(rows)
-    columns = list(zip(*(rows[s] for s in steps)))
     return {"step": np.array(steps, dtype=float)} | {
-        k: np.array(c) for k, c in zip(("cost", "forward_distance", "auxiliary_distance"), columns)
+        k: np.array([rows[s][i] for s in steps]) for i, k in enumerate(CURRICULUM_SCALARS)
     }
 
 
@@ -947,23 +946,25 @@ def curriculum_distances(run: Run, args: Args) -> dict:
     """A run's curriculum updates as arrays ``step``, ``forward_distance`` (the mean over ρ_tar's
     targets of the forward goal's distance to its target) and ``auxiliary_distance`` (the same for
     the auxiliary goals and ρ_0's states), both divided by the task's largest goal distance: from
-    its curriculum.jsonl, else from its tensorboard events (under --from: ``<run-name>.curriculum.csv``,
-    what --export wrote from them).  {} where the run has neither (a variant without a curriculum)."""
-    records = run_bookkeeping.read_curriculum_log(curriculum_path(run, args))
-    if records:
+    its curriculum.jsonl, else from its tensorboard events (under --from, from what --export took
+    of them).  {} where the run has neither (a variant without a curriculum)."""
+    records = run_bookkeeping.read_curriculum_log(log_path(run, args, run_bookkeeping.CURRICULUM_LOG))
+    if records:  # an update with an empty pool records no distances: nan
         return {"step": np.array([r["step"] for r in records], dtype=float)} | {
-            k: np.array([r["stats"][k] for r in records], dtype=float)
+            k: np.array([r["stats"].get(k, np.nan) for r in records], dtype=float)
             for k in ("forward_distance", "auxiliary_distance")
         }
     if args.from_dir:
-        return read_eval_csv(os.path.join(args.from_dir, f"{run.name}.curriculum.csv"))
+        return read_eval_csv(os.path.join(args.from_dir, run.name + TENSORBOARD_CURRICULUM))
     return tensorboard_curriculum(os.path.join(args.runs_dir, run.name))
 
 
 def export(runs: list[Run], args: Args) -> None:
-    """--export DIR: each run's logs copied into DIR under the names --from reads, each file written
-    under a temporary name and then renamed.  A run whose eval.csv in DIR reaches a later step than
-    its own (a run restarted from step 0 after its checkpoints were lost) is left as it is."""
+    """--export DIR: each run's logs copied into DIR under the names --from reads (KEPT_NAMES),
+    complete lines only (a live run's csv logs can end in a row still being written), each file
+    written under a temporary name and then renamed; a copy of a log the run no longer has is
+    removed.  A run whose eval.csv in DIR reaches a later step than its own (a run restarted from
+    step 0 after its checkpoints were lost) is left as it is."""
     os.makedirs(args.export, exist_ok=True)
     copied = 0
     for run in runs:
@@ -971,7 +972,7 @@ def export(runs: list[Run], args: Args) -> None:
         own = read_eval_csv(os.path.join(run_dir, "eval.csv"))
         if not own:
             continue
-        kept = read_eval_csv(os.path.join(args.export, f"{run.name}.csv"))
+        kept = read_eval_csv(os.path.join(args.export, run.name + KEPT_NAMES["eval.csv"]))
         if kept and kept["step"][-1] > own["step"][-1]:
             print(
                 f"kept {args.export}/{run.name}.csv: it reaches step {kept['step'][-1]:,.0f}, the run only "
@@ -979,26 +980,32 @@ def export(runs: list[Run], args: Args) -> None:
                 flush=True,
             )
             continue
-        names = {
-            "eval.csv": f"{run.name}.csv",
-            "attempts.csv": f"{run.name}.attempts.csv",
-            "run_config.json": f"{run.name}.run_config.json",
-            run_bookkeeping.CURRICULUM_LOG: f"{run.name}_curriculum.jsonl",
-        }
-        for source, target in names.items():
-            if os.path.exists(os.path.join(run_dir, source)):
-                with open(os.path.join(run_dir, source)) as f:
-                    run_bookkeeping.write_atomic(os.path.join(args.export, target), f.read())
-        if not os.path.exists(os.path.join(run_dir, run_bookkeeping.CURRICULUM_LOG)):
+        texts = {}  # the copy's suffix -> its text, or None: no such log
+        for log, suffix in KEPT_NAMES.items():
+            texts[suffix] = None
+            if os.path.exists(os.path.join(run_dir, log)):
+                with open(os.path.join(run_dir, log), errors="replace") as f:
+                    text = f.read()
+                texts[suffix] = text[: text.rfind("\n") + 1]
+        texts[TENSORBOARD_CURRICULUM] = None
+        if texts[KEPT_NAMES[run_bookkeeping.CURRICULUM_LOG]] is None:
             c = tensorboard_curriculum(run_dir)
             if c:
-                rows = zip(*(c[k] for k in CURRICULUM_CSV_HEADER.split(",")))
-                text = (
-                    CURRICULUM_CSV_HEADER
+                columns = ["step", *CURRICULUM_SCALARS]
+                texts[TENSORBOARD_CURRICULUM] = (
+                    ",".join(columns)
                     + "\n"
-                    + "".join(f"{int(r[0])},{float(r[1])!r},{float(r[2])!r},{float(r[3])!r}\n" for r in rows)
+                    + "".join(
+                        f"{int(row[0])}," + ",".join(f"{x:.6g}" for x in row[1:]) + "\n"
+                        for row in zip(*(c[k] for k in columns))
+                    )
                 )
-                run_bookkeeping.write_atomic(os.path.join(args.export, f"{run.name}.curriculum.csv"), text)
+        for suffix, text in texts.items():
+            path = os.path.join(args.export, run.name + suffix)
+            if text is not None:
+                run_bookkeeping.write_atomic(path, text)
+            elif os.path.exists(path):
+                os.remove(path)
         copied += 1
         print(f"exported {run.name}: {own['step'][-1]:,.0f} steps", flush=True)
     print(f"exported {copied} of {len(runs)} runs into {args.export}", flush=True)
@@ -1019,8 +1026,17 @@ ATTEMPT_ROWS = (
 # and, for runs with a curriculum, its goals' distances (curriculum_distances), mean over the
 # curriculum updates in the tenth
 CURRICULUM_ROWS = (
-    ("curriculum: forward goals to targets", "forward_distance"),
-    ("curriculum: auxiliary goals to ρ_0", "auxiliary_distance"),
+    (
+        "curriculum: forward goals to targets",
+        "forward_distance",
+        "the forward goals' mean distance to their targets (ρ_tar's points), divided by the task's largest goal "
+        "distance, mean over the tenth's curriculum updates (runs with a curriculum only)",
+    ),
+    (
+        "curriculum: auxiliary goals to ρ_0",
+        "auxiliary_distance",
+        "the same for the auxiliary goals and theirs (the goals of ρ_0's states)",
+    ),
 )
 
 
@@ -1047,7 +1063,7 @@ def attempt_summaries(runs: list[Run], args: Args, bins: int = 10) -> list:
     (CURRICULUM_ROWS).  The switching rule runs the auxiliary agent only after a failed forward
     attempt, so its share falls towards 0 as forward attempts succeed: the paper's claim that the
     auxiliary agent fades out (Fig. fb-ratio).  [] when no run has an attempt log."""
-    logs = {r: read_attempts_csv(attempts_path(r, args)) for r in runs}
+    logs = {r: read_attempts_csv(log_path(r, args, "attempts.csv")) for r in runs}
     logs = {r: a for r, a in logs.items() if a}
     if not logs:
         return []
@@ -1055,14 +1071,11 @@ def attempt_summaries(runs: list[Run], args: Args, bins: int = 10) -> list:
     lines = ["\n## Attempts\n", "Per tenth of the budget, attempts by the step they ended:\n"]
     lines += [f"- {label}: {meaning}" for label, meaning in ATTEMPT_ROWS]
     if any(distances.values()):
-        lines.append(
-            "\nand, for runs with a curriculum, its goals' distances, each a mean over the tenth's curriculum "
-            "updates: the forward goals' mean distance to their targets (ρ_tar's points), and the auxiliary goals' "
-            "mean distance to theirs (the goals of ρ_0's states), divided by the task's largest goal distance.\n"
-        )
+        lines += [f"- {label}: {meaning}" for label, _, meaning in CURRICULUM_ROWS]
     lines.append(
         "\nA cell is — where the run has no attempt (or curriculum update) in that tenth; '(to N)' marks the tenth "
-        "in which a run's attempt log ends, more than one attempt's length before the tenth's end.\n"
+        "in which a run's log ends, more than one attempt's length (or the longest gap between its curriculum "
+        "updates) before the tenth's end.\n"
     )
     for env_id in dict.fromkeys(r.env_id for r in logs):
         budget = next(r.total_timesteps for r in logs if r.env_id == env_id)
@@ -1086,16 +1099,15 @@ def attempt_summaries(runs: list[Run], args: Args, bins: int = 10) -> list:
                 columns.append([cell + until for cell in attempt_cells(a, inside)])
             rows = [(label, [column[i] for column in columns]) for i, (label, _) in enumerate(ATTEMPT_ROWS)]
             c = distances[run]
-            if c:
-                # its log ends inside a tenth where it ends more than the usual gap between updates before the edge
-                reach = int(c["step"].max())
-                gap = int(np.median(np.diff(c["step"]))) if len(c["step"]) > 1 else 0
-                for label, key in CURRICULUM_ROWS:
+            if c:  # as for the attempts: a log that stops short of a tenth's end by more than its longest gap
+                reach, gap = int(c["step"].max()), int(np.diff(c["step"]).max(initial=0))
+                for label, key, _ in CURRICULUM_ROWS:
                     cells = []
                     for low, high in zip(edges, edges[1:]):
                         inside = (c["step"] > low) & (c["step"] <= high)
                         until = f" (to {fmt_steps(reach)})" if low < reach < high - gap else ""
-                        cells.append(f"{c[key][inside].mean():.2f}{until}" if inside.any() else "—")
+                        values = c[key][inside & np.isfinite(c[key])]
+                        cells.append(f"{values.mean():.2f}{until}" if len(values) else "—")
                     rows.append((label, cells))
             for i, (label, cells) in enumerate(rows):
                 name = f"`{run.name}`" if i == 0 else ""
@@ -1108,14 +1120,6 @@ def fmt_steps(n: int) -> str:
     if n >= 999_500:
         return f"{n / 1e6:.3g}M"
     return f"{n / 1e3:.3g}k" if n >= 1000 else str(n)
-
-
-def curriculum_path(run: Run, args: Args) -> str:
-    """Where a run's curriculum log is: its own curriculum.jsonl, or the copy kept under --from
-    as ``<run-name>_curriculum.jsonl``."""
-    if args.from_dir:
-        return os.path.join(args.from_dir, f"{run.name}_curriculum.jsonl")
-    return os.path.join(args.runs_dir, run.name, run_bookkeeping.CURRICULUM_LOG)
 
 
 def curriculum_moments(n: int) -> list:
@@ -1136,7 +1140,7 @@ def plot_curriculum(runs: list[Run], args: Args) -> list:
     chosen = {}  # (env id, variant) -> (run, records): one seed of each variant, so that they compare
     for run in runs:
         if (run.env_id, run.variant) not in chosen:
-            records = run_bookkeeping.read_curriculum_log(curriculum_path(run, args))
+            records = run_bookkeeping.read_curriculum_log(log_path(run, args, run_bookkeeping.CURRICULUM_LOG))
             if records:
                 chosen[run.env_id, run.variant] = (run, records)
     if not chosen:

@@ -7,6 +7,7 @@ the 'earl' figure with the published numbers)."""
 import csv
 import fcntl
 import glob
+import json
 import os
 import re
 import signal
@@ -271,7 +272,7 @@ def test_each_run_row_means_the_evals_from_half_the_budget_and_over_the_last_twe
     )
     budget = run.total_timesteps
     steps = np.array([0, budget // 4, budget // 2, budget // 2 + 1, budget - budget // 20, budget - 1, budget])
-    success = np.array([0, 0, 0.2, 0.4, 0.6, 0.8, 1.0])  # never above 0 until a quarter, best at the end
+    success = np.array([0, 0, 0.2, 0.4, 0.6, 0.8, 1.0])  # above 0 first at half the budget, best at the end
     (row,) = reproduce.run_summaries({run: {"step": steps, "success_rate": success}})[-1:]
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[2] == f"{budget // 2:,} (0.20)"  # the first above 0
@@ -330,16 +331,17 @@ def test_the_attempts_table_gives_forward_success_and_the_auxiliary_share_per_te
 def write_curriculum_events(run_dir, started, rows):
     """A tensorboard events file in run_dir named as started at unix time ``started``, with the
     curriculum scalars of ``rows`` ((step, forward distance), the cost and the auxiliary distance
-    derived from it) and an SPS scalar."""
+    derived from it; a forward distance of None: none) and an SPS scalar at each step."""
     from torch.utils.tensorboard import SummaryWriter
 
     scratch = run_dir / f"scratch{started}"
     writer = SummaryWriter(str(scratch))
     for step, forward in rows:
-        writer.add_scalar("curriculum/cost", 10 * forward, step)
-        writer.add_scalar("curriculum/forward_distance", forward, step)
-        writer.add_scalar("curriculum/auxiliary_distance", forward / 2, step)
         writer.add_scalar("charts/SPS", 99.0, step)
+        if forward is not None:
+            writer.add_scalar("curriculum/cost", 10 * forward, step)
+            writer.add_scalar("curriculum/forward_distance", forward, step)
+            writer.add_scalar("curriculum/auxiliary_distance", forward / 2, step)
     writer.close()
     (path,) = scratch.glob("events.out.tfevents.*")
     path.rename(run_dir / f"events.out.tfevents.{started}.host.{started}.0")
@@ -350,12 +352,16 @@ def test_tensorboard_curriculum_lets_each_resumed_file_replace_the_earlier_from_
     # the first start logged to step 400; the run resumed from a checkpoint at 250 and logged 300
     # and 500 again (a file started later at unix time 1000, which sorts before 999 as text)
     write_curriculum_events(tmp_path, 999, [(100, 0.1), (200, 0.2), (300, 0.3), (400, 0.4)])
-    write_curriculum_events(tmp_path, 1000, [(300, 0.33), (500, 0.55)])
+    write_curriculum_events(tmp_path, 1000, [(300, 0.33), (500, 0.55), (600, 0.66)])
     c = reproduce.tensorboard_curriculum(str(tmp_path))
-    assert c["step"].tolist() == [100, 200, 300, 500]
-    assert np.allclose(c["forward_distance"], [0.1, 0.2, 0.33, 0.55])
-    assert np.allclose(c["auxiliary_distance"], [0.05, 0.1, 0.165, 0.275])
-    assert np.allclose(c["cost"], [1, 2, 3.3, 5.5])
+    assert c["step"].tolist() == [100, 200, 300, 500, 600]
+    assert np.allclose(c["forward_distance"], [0.1, 0.2, 0.33, 0.55, 0.66])
+    assert np.allclose(c["auxiliary_distance"], [0.05, 0.1, 0.165, 0.275, 0.33])
+    assert np.allclose(c["cost"], [1, 2, 3.3, 5.5, 6.6])
+    # resumed again from 500, killed before its first curriculum update: its SPS at 550 still
+    # tells that what followed 500 was dropped (as the csv logs drop it)
+    write_curriculum_events(tmp_path, 1001, [(550, None)])
+    assert reproduce.tensorboard_curriculum(str(tmp_path))["step"].tolist() == [100, 200, 300, 500]
     assert reproduce.tensorboard_curriculum(str(tmp_path / "nowhere")) == {}
 
 
@@ -367,7 +373,8 @@ def test_export_copies_each_runs_logs_under_the_names_plot_from_reads(tmp_path, 
         d = tmp_path / "runs" / run.name
         d.mkdir(parents=True)
         (d / "eval.csv").write_text(header + "".join(f"{s},1.0,0.5,-1,{s},0.5\n" for s in range(0, last + 1, 5000)))
-        (d / "attempts.csv").write_text("step,mode,succeeded,length\n200,forward,0,200\n250,auxiliary,1,50\n")
+        # a live run's attempt log: its last row still being written
+        (d / "attempts.csv").write_text("step,mode,succeeded,length\n200,forward,0,200\n250,auxiliary,1,50\n300,for")
         (d / "run_config.json").write_text('{"seed": %d}' % run.seed)
     distances = [(10_000, 0.1), (30_000, 0.2), (50_000, 0.3), (70_000, 0.4), (90_000, 0.5), (110_000, 0.6)]
     write_curriculum_events(tmp_path / "runs" / runs[0].name, 999, distances + [(130_000, 0.7), (150_000, 0.8)])
@@ -384,6 +391,12 @@ def test_export_copies_each_runs_logs_under_the_names_plot_from_reads(tmp_path, 
     )
     source = tmp_path / "runs" / runs[0].name
     assert (snapshot / f"{runs[0].name}.csv").read_text() == (source / "eval.csv").read_text()
+    attempts = (snapshot / f"{runs[0].name}.attempts.csv").read_text()
+    assert attempts == "step,mode,succeeded,length\n200,forward,0,200\n250,auxiliary,1,50\n"
+    assert (snapshot / f"{runs[0].name}.curriculum.csv").read_text().splitlines()[:2] == [
+        "step,cost,forward_distance,auxiliary_distance",
+        "10000,1,0.1,0.05",
+    ]
     assert (snapshot / f"{runs[1].name}.csv").read_text().endswith("30000,1.0,1,-1,0,0.5\n")
     # the snapshot draws as the runs do, its curriculum distances in the attempts table
     reproduce.main(grid + ["--variants", "ibc", "--plot", "--from", str(snapshot), "--figures-dir", str(tmp_path)])
@@ -394,6 +407,37 @@ def test_export_copies_each_runs_logs_under_the_names_plot_from_reads(tmp_path, 
     with pytest.raises(SystemExit) as e:
         reproduce.main(grid + ["--plot", "--export", str(snapshot)])
     assert e.value.code == 2
+    assert "one at a time" in capsys.readouterr().err
+
+
+def test_export_takes_a_curriculum_log_over_tensorboard_and_drops_copies_of_logs_gone(tmp_path, capsys):
+    grid = ["--figure", "earl", "--scale", "cpu", "--env-ids", "SawyerDoor", "--variants", "ibc", "--seeds", "1"]
+    (run,) = reproduce.main(grid + ["--dry-run"])
+    d = tmp_path / "runs" / run.name
+    d.mkdir(parents=True)
+    header = "step,wall_seconds,success_rate,return,deployed_policy_metric,auxiliary_ratio\n"
+    (d / "eval.csv").write_text(header + "0,1.0,0.5,-1,0,0.5\n")
+    (d / "attempts.csv").write_text("step,mode,succeeded,length\n200,forward,0,200\n")
+    write_curriculum_events(d, 999, [(100, 0.9)])  # ignored: the curriculum log has it all
+    records = [
+        {"step": 100, "stats": {"forward_distance": 0.4, "auxiliary_distance": 0.2}},
+        {"step": 200, "stats": {"update_seconds": 0.1}},  # an update with an empty pool: no distances
+    ]
+    (d / "curriculum.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    snapshot = tmp_path / "snapshot"
+    snapshot.mkdir()
+    stale = snapshot / f"{run.name}.curriculum.csv"  # from an export before the run had its log
+    stale.write_text("step,cost,forward_distance,auxiliary_distance\n100,1,0.9,0.9\n")
+    (snapshot / f"{run.name}.run_config.json").write_text("{}")  # a log the run no longer has
+    reproduce.main(grid + ["--runs-dir", str(tmp_path / "runs"), "--export", str(snapshot)])
+    assert sorted(os.listdir(snapshot)) == [f"{run.name}{x}" for x in (".attempts.csv", ".csv", "_curriculum.jsonl")]
+    args = reproduce.Args(from_dir=str(snapshot))
+    c = reproduce.curriculum_distances(run, args)
+    assert c["step"].tolist() == [100, 200]
+    assert c["forward_distance"][0] == 0.4 and np.isnan(c["forward_distance"][1])
+    lines = reproduce.attempt_summaries([run], args)
+    # the update without distances counts for nothing; the log ends with the attempts' at 200
+    assert "|  | curriculum: forward goals to targets | 0.40 (to 200) |" + " — |" * 9 in lines
 
 
 def test_step_counts_in_column_headers():
