@@ -961,7 +961,7 @@ def curriculum_distances(run: Run, args: Args) -> dict:
 
 def export(runs: list[Run], args: Args) -> None:
     """--export DIR: each run's logs copied into DIR under the names --from reads (KEPT_NAMES),
-    complete lines only (a live run's csv logs can end in a row still being written), each file
+    the line logs up to their last complete line (a live run's can end in a row still being written), each file
     written under a temporary name and then renamed; a copy of a log the run no longer has is
     removed.  A run whose eval.csv in DIR reaches a later step than its own (a run restarted from
     step 0 after its checkpoints were lost) is left as it is."""
@@ -986,7 +986,8 @@ def export(runs: list[Run], args: Args) -> None:
             if os.path.exists(os.path.join(run_dir, log)):
                 with open(os.path.join(run_dir, log), errors="replace") as f:
                     text = f.read()
-                texts[suffix] = text[: text.rfind("\n") + 1]
+                # the line logs lose a row still being written; run_config.json is written whole
+                texts[suffix] = text if log.endswith(".json") else text[: text.rfind("\n") + 1]
         texts[TENSORBOARD_CURRICULUM] = None
         if texts[KEPT_NAMES[run_bookkeeping.CURRICULUM_LOG]] is None:
             c = tensorboard_curriculum(run_dir)

@@ -391,6 +391,7 @@ def test_export_copies_each_runs_logs_under_the_names_plot_from_reads(tmp_path, 
     )
     source = tmp_path / "runs" / runs[0].name
     assert (snapshot / f"{runs[0].name}.csv").read_text() == (source / "eval.csv").read_text()
+    assert (snapshot / f"{runs[0].name}.run_config.json").read_text() == '{"seed": 1}'  # no newline, all of it
     attempts = (snapshot / f"{runs[0].name}.attempts.csv").read_text()
     assert attempts == "step,mode,succeeded,length\n200,forward,0,200\n250,auxiliary,1,50\n"
     assert (snapshot / f"{runs[0].name}.curriculum.csv").read_text().splitlines()[:2] == [
