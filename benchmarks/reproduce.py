@@ -665,11 +665,11 @@ TENSORBOARD_CURRICULUM = ".curriculum.csv"
 CURRICULUM_SCALARS = ("cost", "forward_distance", "auxiliary_distance")
 
 
-def log_path(run: Run, args: Args, log: str) -> str:
-    """Where one of a run's logs (a key of KEPT_NAMES) is: in its directory, or the copy kept under --from."""
+def log_path(name: str, args: Args, log: str) -> str:
+    """Where one of run ``name``'s logs (a key of KEPT_NAMES) is: in its directory, or the copy kept under --from."""
     if args.from_dir:
-        return os.path.join(args.from_dir, run.name + KEPT_NAMES[log])
-    return os.path.join(args.runs_dir, run.name, log)
+        return os.path.join(args.from_dir, name + KEPT_NAMES[log])
+    return os.path.join(args.runs_dir, name, log)
 
 
 def fmt_range(low: float, high: float) -> str:
@@ -723,10 +723,10 @@ def plot(runs: list[Run], args: Args) -> None:
         if args.figure == "auxiliary-ratio"
         else ("success_rate", "eval success rate")
     )
-    curves = {r: read_eval_csv(log_path(r, args, "eval.csv")) for r in runs}
+    curves = {r: read_eval_csv(log_path(r.name, args, "eval.csv")) for r in runs}
     curves = {r: c for r, c in curves.items() if c and metric in c}
     if not curves:
-        where = f"{args.from_dir}/<run-name>.csv" if args.from_dir else f"{args.runs_dir}/<run-name>/eval.csv"
+        where = log_path("<run-name>", args, "eval.csv")
         print(
             f"error: no evaluations to plot: none of the {len(runs)} runs has {metric} rows in {where}; "
             "nothing written",
@@ -926,7 +926,7 @@ def tensorboard_curriculum(run_dir: str) -> dict:
         except Exception as err:  # a file cut short by a crash still has its earlier records
             print(f"warning: {path}: read up to an error ({err})", file=sys.stderr)
         tags = events.Tags().get("scalars", [])
-        first = min((events.Scalars(t)[0].step for t in tags if events.Scalars(t)), default=None)
+        first = min((scalars[0].step for scalars in map(events.Scalars, tags) if scalars), default=None)
         if first is None:
             continue
         rows = {step: row for step, row in rows.items() if step < first}
@@ -948,7 +948,7 @@ def curriculum_distances(run: Run, args: Args) -> dict:
     the auxiliary goals and ρ_0's states), both divided by the task's largest goal distance: from
     its curriculum.jsonl, else from its tensorboard events (under --from, from what --export took
     of them).  {} where the run has neither (a variant without a curriculum)."""
-    records = run_bookkeeping.read_curriculum_log(log_path(run, args, run_bookkeeping.CURRICULUM_LOG))
+    records = run_bookkeeping.read_curriculum_log(log_path(run.name, args, run_bookkeeping.CURRICULUM_LOG))
     if records:  # an update with an empty pool records no distances: nan
         return {"step": np.array([r["step"] for r in records], dtype=float)} | {
             k: np.array([r["stats"].get(k, np.nan) for r in records], dtype=float)
@@ -972,11 +972,11 @@ def export(runs: list[Run], args: Args) -> None:
         own = read_eval_csv(os.path.join(run_dir, "eval.csv"))
         if not own:
             continue
-        kept = read_eval_csv(os.path.join(args.export, run.name + KEPT_NAMES["eval.csv"]))
+        snapshot = os.path.join(args.export, run.name + KEPT_NAMES["eval.csv"])
+        kept = read_eval_csv(snapshot)
         if kept and kept["step"][-1] > own["step"][-1]:
             print(
-                f"kept {args.export}/{run.name}.csv: it reaches step {kept['step'][-1]:,.0f}, the run only "
-                f"{own['step'][-1]:,.0f}",
+                f"kept {snapshot}: it reaches step {kept['step'][-1]:,.0f}, the run only {own['step'][-1]:,.0f}",
                 flush=True,
             )
             continue
@@ -1058,13 +1058,20 @@ def attempt_cells(a: dict, inside: np.ndarray) -> list:
     ]
 
 
+def ends_inside(low: int, high: int, reach: int, margin: int) -> str:
+    """' (to N)' where a log that reaches step ``reach`` ends inside the tenth (low, high], more than
+    ``margin`` before the tenth's end (an attempt log: its longest attempt; a curriculum log: its
+    longest gap between updates); else ''."""
+    return f" (to {fmt_steps(reach)})" if low < reach < high - margin else ""
+
+
 def attempt_summaries(runs: list[Run], args: Args, bins: int = 10) -> list:
     """The table's lines on the runs' attempts, from their attempts.csv, per tenth of the budget
     (ATTEMPT_ROWS), and on their curriculum goals' distances where they have a curriculum
     (CURRICULUM_ROWS).  The switching rule runs the auxiliary agent only after a failed forward
     attempt, so its share falls towards 0 as forward attempts succeed: the paper's claim that the
     auxiliary agent fades out (Fig. fb-ratio).  [] when no run has an attempt log."""
-    logs = {r: read_attempts_csv(log_path(r, args, "attempts.csv")) for r in runs}
+    logs = {r: read_attempts_csv(log_path(r.name, args, "attempts.csv")) for r in runs}
     logs = {r: a for r, a in logs.items() if a}
     if not logs:
         return []
@@ -1096,7 +1103,7 @@ def attempt_summaries(runs: list[Run], args: Args, bins: int = 10) -> list:
                 if not inside.any():
                     columns.append(["—"] * len(ATTEMPT_ROWS))
                     continue
-                until = f" (to {fmt_steps(reach)})" if low < reach < high - longest else ""
+                until = ends_inside(low, high, reach, longest)
                 columns.append([cell + until for cell in attempt_cells(a, inside)])
             rows = [(label, [column[i] for column in columns]) for i, (label, _) in enumerate(ATTEMPT_ROWS)]
             c = distances[run]
@@ -1106,9 +1113,8 @@ def attempt_summaries(runs: list[Run], args: Args, bins: int = 10) -> list:
                     cells = []
                     for low, high in zip(edges, edges[1:]):
                         inside = (c["step"] > low) & (c["step"] <= high)
-                        until = f" (to {fmt_steps(reach)})" if low < reach < high - gap else ""
                         values = c[key][inside & np.isfinite(c[key])]
-                        cells.append(f"{values.mean():.2f}{until}" if len(values) else "—")
+                        cells.append(f"{values.mean():.2f}{ends_inside(low, high, reach, gap)}" if len(values) else "—")
                     rows.append((label, cells))
             for i, (label, cells) in enumerate(rows):
                 name = f"`{run.name}`" if i == 0 else ""
@@ -1141,15 +1147,11 @@ def plot_curriculum(runs: list[Run], args: Args) -> list:
     chosen = {}  # (env id, variant) -> (run, records): one seed of each variant, so that they compare
     for run in runs:
         if (run.env_id, run.variant) not in chosen:
-            records = run_bookkeeping.read_curriculum_log(log_path(run, args, run_bookkeeping.CURRICULUM_LOG))
+            records = run_bookkeeping.read_curriculum_log(log_path(run.name, args, run_bookkeeping.CURRICULUM_LOG))
             if records:
                 chosen[run.env_id, run.variant] = (run, records)
     if not chosen:
-        where = (
-            f"{args.from_dir}/<run-name>_curriculum.jsonl"
-            if args.from_dir
-            else f"{args.runs_dir}/<run-name>/{run_bookkeeping.CURRICULUM_LOG}"
-        )
+        where = log_path("<run-name>", args, run_bookkeeping.CURRICULUM_LOG)
         print(f"no curriculum figure: none of the {len(runs)} runs has a curriculum log in {where}", flush=True)
         return []
     columns = 4
