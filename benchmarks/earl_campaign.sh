@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The EARL evidence campaign: IBC against naive reset-free RL on one of the two tasks with
 # published numbers (SawyerDoor, TabletopManipulation), at --scale cpu (2x256 networks, batch
-# 256, 1e6 steps), one torch thread per run, one run at a time, in order of importance:
+# 256, 1e6 steps), one run at a time, in order of importance:
 #   IBC seed 1, naive seed 1, IBC seed 2, naive RL towards the evaluation goals only (EARL's naive
 #   baseline) seed 1, then IBC seed 3 and naive seed 2 where time allows.
 # Run it from a worktree pinned at one commit, one chain per task, side by side:
@@ -10,13 +10,17 @@
 #   mkdir -p runs
 #   nohup bash benchmarks/earl_campaign.sh SawyerDoor >>runs/campaign-SawyerDoor.log 2>&1 &
 #   nohup bash benchmarks/earl_campaign.sh TabletopManipulation >>runs/campaign-TabletopManipulation.log 2>&1 &
+# Each run uses THREADS torch threads (default 1, for two chains side by side on two cores).  One
+# chain alone on a 2-core machine runs faster with THREADS=2: a Tabletop run did about 127 env
+# steps/s so, against about 100 with one thread and about 80 each for two one-thread runs side by
+# side; so THREADS=2 finishes a single 1e6-step run soonest, two chains side by side do more in all.
 # The same command resumes every run from its last checkpoint (every 50k steps) and skips the
-# finished ones; benchmarks/reproduce.py refuses runs started by another commit.
+# finished ones (with any THREADS); benchmarks/reproduce.py refuses runs started by another commit.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 env_id=${1:?usage: bash benchmarks/earl_campaign.sh SawyerDoor|TabletopManipulation}
 python=${PYTHON:-.venv/bin/python}
-sweep=("$python" -m benchmarks.reproduce --figure earl --scale cpu --env-ids "$env_id" --workers 1 --threads-per-run 1)
+sweep=("$python" -m benchmarks.reproduce --figure earl --scale cpu --env-ids "$env_id" --workers 1 --threads-per-run "${THREADS:-1}")
 "${sweep[@]}" --variants ibc naive --seeds 1
 "${sweep[@]}" --variants ibc --seeds 2
 "${sweep[@]}" --variants naive-eval-goals --seeds 1
