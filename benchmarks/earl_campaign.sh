@@ -11,9 +11,10 @@
 #   nohup bash benchmarks/earl_campaign.sh SawyerDoor >>runs/campaign-SawyerDoor.log 2>&1 &
 #   nohup bash benchmarks/earl_campaign.sh TabletopManipulation >>runs/campaign-TabletopManipulation.log 2>&1 &
 # Each run uses THREADS torch threads (default 1, for two chains side by side on two cores).  One
-# chain alone on a 2-core machine runs faster with THREADS=2: a Tabletop run did about 127 env
-# steps/s so, against about 100 with one thread and about 80 each for two one-thread runs side by
-# side; so THREADS=2 finishes a single 1e6-step run soonest, two chains side by side do more in all.
+# chain alone on a 2-core machine finishes each run sooner with THREADS=2: on Tabletop, one run
+# alone did 132-151 env steps/s with two threads against 97-105 with one (4000 steps after the
+# updates start, interleaved), and two one-thread runs side by side about 80 each, so two chains
+# do more in all.  A two-thread run slows down sharply while anything else takes a core.
 # The same command resumes every run from its last checkpoint (every 50k steps) and skips the
 # finished ones (with any THREADS); benchmarks/reproduce.py refuses runs started by another commit.
 set -euo pipefail

@@ -14,7 +14,7 @@ from helpers import ROOT
 def run_script(tmp_path, *args, threads=None, dry_run=False):
     """Run a campaign script with PYTHON pointing at a wrapper that logs each call's arguments and,
     with dry_run, hands them to this interpreter with --dry-run; returns (the calls, the process)."""
-    calls = tmp_path / "calls.txt"
+    calls = tmp_path / "calls.log"
     wrapper = tmp_path / "python"
     run = f'exec {sys.executable} "$@" --dry-run' if dry_run else "true"
     wrapper.write_text(f'#!/usr/bin/env bash\necho "$*" >> {calls}\n{run}\n')
