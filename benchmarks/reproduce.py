@@ -199,8 +199,8 @@ class Args:
     env_ids: Optional[list[str]] = None
     """override the preset's env ids"""
     variants: Optional[list[str]] = None
-    """override the preset's variants (ibc, ibc-no-bidirectional, naive, fbrl, oracle, c-learning,
-    c-learning-curriculum, ibc-c0.3, ibc-c0)"""
+    """override the preset's variants (ibc, ibc-no-bidirectional, naive, naive-eval-goals, fbrl,
+    oracle, c-learning, c-learning-curriculum, ibc-c0.3, ibc-c0)"""
     seeds: list[int] = dataclasses.field(default_factory=lambda: [1, 2, 3, 4, 5])
     """seeds of every (env, variant)"""
     scale: Literal["paper", "cpu"] = "paper"
