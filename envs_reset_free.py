@@ -1495,7 +1495,6 @@ _fetch_block_common = dict(
     hard_reset_horizon=100_000,
     eval_horizon=50,
     total_timesteps=2_000_000,
-    cpu_total_timesteps=200_000,
     target_goals=None,
     redraw_targets_each_update=False,
     init_target_noise=0.05,
@@ -1513,6 +1512,9 @@ TASKS = {
         **_fetch_block_common,
         init_target_clip=_clip(25, _FETCH_INIT_CLIP | {5: (0.42, 0.43)}),
         goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 0.43)}),
+        # half the paper's budget: runs of the reduced size stopped at 2e5 steps with an evaluation
+        # success of 0.13 and 0.17, far from telling whether the task is learnt
+        cpu_total_timesteps=1_000_000,
         curriculum_panels=_fetch_panels("push"),
         description="push the block to a goal on the table; the block lives in a +-0.15 m box",
     ),
@@ -1524,6 +1526,7 @@ TASKS = {
         # Push's x/y box, not Pick&Place's own: this block starts 6 mm further in x
         # (_FETCH_BLOCK_CENTRE), but the paper's Pick&Place curves were made with Push's box
         goal_clip_f=_clip(3, {**_PUSH_BOX, 2: (0.42, 1.0)}),
+        cpu_total_timesteps=200_000,
         curriculum_panels=_fetch_panels("pick_and_place"),
         description="move the block to a goal on the table or in the air (half the goals)",
     ),

@@ -727,7 +727,7 @@ def train(args: Args, env=None, eval_env=None):
 
     # ---- bookkeeping (skip on a first read): logs, checkpoints, signals; a resumed run goes on
     # exactly where its checkpoint left off
-    with run_bookkeeping.Run(args, total_timesteps, EVAL_COLUMNS, env, eval_env) as run:
+    with run_bookkeeping.Run(args, total_timesteps, EVAL_COLUMNS, env, eval_env, task.phi_f_of(init_obs)) as run:
 
         def loop_state():  # what a checkpoint keeps of the variables above
             return mode, obs, n_forward, attempt, eval_success, deployed_policy_metric, last_eval_step
@@ -775,7 +775,9 @@ def train(args: Args, env=None, eval_env=None):
             hard_reset = truncated and not args.oracle
             if succeeded or len(attempt["action"]) >= attempt_length or truncated or terminated:
                 buffer.add_attempt(**attempt)  # line 8, for the whole attempt
-                run.attempt(global_step + 1, mode, succeeded, len(attempt["action"]))
+                run.attempt(
+                    global_step + 1, mode, succeeded, len(attempt["action"]), attempt["obs"][0], obs["observation"]
+                )
                 if mode == "forward":
                     n_forward += 1
                     if args.curriculum and not args.oracle:  # the pool is read only by curriculum updates

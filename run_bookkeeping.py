@@ -44,7 +44,8 @@ import envs_reset_free
 RUNS = "runs"  # every run lives in runs/<run name>/ under the working directory
 # What a checkpoint holds changes with the scripts; run_config.json records the layout a run's
 # checkpoints have, so a run checkpointed by another layout is refused up front, not half-loaded.
-CHECKPOINT_FORMAT = 4
+# Format 5: attempts.csv gained the start/end columns (an older run's rows would not fit its header).
+CHECKPOINT_FORMAT = 5
 
 
 @dataclass
@@ -125,10 +126,12 @@ class Run:
     """One training run: its directory ``runs/<run name>``, held by one process at a time; the
     logs; the checkpoints of everything handed to ``start``; the stop signals."""
 
-    def __init__(self, args, total_timesteps: int, eval_columns: list, env, eval_env):
+    def __init__(self, args, total_timesteps: int, eval_columns: list, env, eval_env, rho0_goals):
         """``env`` and ``eval_env`` are the run's environments: checkpointed with the rest, and
-        closed when the run ends."""
+        closed when the run ends.  ``rho0_goals`` (K, goal_dim) are phi_f of initial states: each
+        attempt's row in attempts.csv gives its start's distance to the nearest one."""
         self.args, self.total_timesteps, self.eval_columns = args, total_timesteps, list(eval_columns)
+        self.rho0_goals = rho0_goals
         self.name = args.run_name or default_run_name(args)
         self.dir = os.path.join(RUNS, self.name)
         try:
@@ -184,7 +187,9 @@ class Run:
         if saved is not None:
             self.resume_step = self.last_checkpoint_step = checkpoint_step(path)
             self.last_checkpoint = path
-        self.log = RunLog(self.args, self.dir, self.resume_step, self.total_timesteps, self.eval_columns)
+        self.log = RunLog(
+            self.args, self.dir, self.resume_step, self.total_timesteps, self.eval_columns, self.rho0_goals
+        )
         if saved is not None:
             self.log.load_state(saved["run"]["log"])
         self._banner(path if saved is not None else None)
@@ -249,8 +254,9 @@ class Run:
         check_finite(losses, f"{mode} agent's")
         self.losses.setdefault(mode, {}).update(losses)
 
-    def attempt(self, step, mode, succeeded, length):
-        self.log.attempt(step, mode, succeeded, length)
+    def attempt(self, step, mode, succeeded, length, first_obs, last_obs):
+        """One finished attempt: it ended at ``step``; ``first_obs``/``last_obs`` are its s_0 and s_T."""
+        self.log.attempt(step, mode, succeeded, length, first_obs, last_obs)
 
     def evaluation(self, step, metrics: dict, frames):
         """One evaluation: ``metrics`` holds a value for each of the run's eval columns (the
@@ -366,15 +372,18 @@ def load_state_of(part, state) -> None:
 # =============================================================================================
 class RunLog:
     """What a run writes for its user: tensorboard (and wandb with --track), ``eval.csv`` (one
-    row per evaluation), ``attempts.csv`` (one row per attempt, at the step it ended),
+    row per evaluation), ``attempts.csv`` (one row per attempt, at the step it ended: its mode,
+    success and length, where it started and ended in the forward goal space, phi_f(s_0) as
+    ``start_<i>`` and phi_f(s_T) as ``end_<i>`` per coordinate, and ``start_to_rho0``, the
+    distance of phi_f(s_0) to the nearest of the run's rho_0 goals),
     ``curriculum.jsonl`` (one record per curriculum update, at its step), videos, and the
     progress line with SPS and ETA.  It also keeps the statistics those report over the
     recent attempts.  A resumed run drops whatever the killed one logged after its checkpoint."""
 
-    def __init__(self, args, run_dir, resume_step, total_timesteps, eval_columns):
+    def __init__(self, args, run_dir, resume_step, total_timesteps, eval_columns, rho0_goals):
         from torch.utils.tensorboard import SummaryWriter
 
-        self.args = args
+        self.args, self.task, self.rho0_goals = args, envs_reset_free.get_task(args.env_id), rho0_goals
         run_name = os.path.basename(run_dir)
         if args.track:
             import wandb
@@ -401,7 +410,7 @@ class RunLog:
         self.eval_columns = ["step", "wall_seconds"] + list(eval_columns)
         self.eval_csv = open_csv(os.path.join(run_dir, "eval.csv"), ",".join(self.eval_columns), resume_step)
         self.attempts_csv = open_csv(
-            os.path.join(run_dir, "attempts.csv"), "step,mode,succeeded,length", resume_step + 1
+            os.path.join(run_dir, "attempts.csv"), attempts_header(len(self.task.phi_f)), resume_step + 1
         )
         # curriculum updates are logged at the step they run in, before the step's end: a checkpoint
         # at step S holds those of the steps before S, as eval.csv's rows.  The file is created by the
@@ -439,11 +448,14 @@ class RunLog:
     def auxiliary_ratio(self) -> float:
         return float(np.mean(self.recent_modes)) if self.recent_modes else 0.0
 
-    def attempt(self, step, mode, succeeded, length):
+    def attempt(self, step, mode, succeeded, length, first_obs, last_obs):
         self.recent_modes.append(mode == "auxiliary")
         if mode == "forward":
             self.recent_forward_success.append(succeeded)
-        self.attempts_csv.write(f"{step},{mode},{int(succeeded)},{length}\n")
+        start, end = self.task.phi_f_of(np.stack([first_obs, last_obs]))[:, : len(self.task.phi_f)]
+        to_rho0 = self.task.goal_distance(self.task.phi_f_of(first_obs), self.rho0_goals).min()
+        where = ",".join(f"{x:.4f}" for x in [*start, *end, to_rho0])
+        self.attempts_csv.write(f"{step},{mode},{int(succeeded)},{length},{where}\n")
 
     def evaluation(self, step, metrics: dict, frames):
         """One eval.csv row (plus the auxiliary ratio over the last 1000 attempts), eval/* in
@@ -548,6 +560,12 @@ def video_tail(env, policy, obs, frames: int = VIDEO_TAIL_FRAMES) -> list:
         tail.append(env.render())
     env.set_state(state)
     return tail
+
+
+def attempts_header(n_coordinates: int) -> str:
+    """attempts.csv's header for a forward goal space of ``n_coordinates`` coordinates."""
+    where = [f"{end}_{i}" for end in ("start", "end") for i in range(n_coordinates)] + ["start_to_rho0"]
+    return ",".join(["step", "mode", "succeeded", "length", *where])
 
 
 def open_csv(path: str, header: str, keep_before: int):

@@ -111,7 +111,9 @@ def main(argv=None) -> str:
     # join each start with the attempt that began there (attempts.csv rows: the step it ended, length)
     with open(os.path.join(out, "runs", name, "attempts.csv")) as f:
         rows = [line.split(",") for line in f.read().splitlines()[1:]]
-    ended = {int(s) - int(n): (int(s), m, s_ok == "1", int(n)) for s, m, s_ok, n in rows if int(s) > a.checkpoint}
+    ended = {
+        int(s) - int(n): (int(s), m, s_ok == "1", int(n)) for s, m, s_ok, n, *_where in rows if int(s) > a.checkpoint
+    }
     records = []
     latest = {s["start"]: s for s in starts}  # a hard reset's goal may be set again at once: the last one counts
     for s in latest.values():

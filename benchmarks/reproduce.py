@@ -78,6 +78,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 VARIANTS = {
     "ibc": ("ibc_sac_continuous.py", []),
     "ibc-no-bidirectional": ("ibc_sac_continuous.py", ["--no-curriculum"]),
+    # not a variant of the paper: the curriculum without the auxiliary agent (the forward agent goes
+    # on from wherever its last attempt ended), to tell what the auxiliary agent costs or brings
+    "ibc-no-auxiliary": ("ibc_sac_continuous.py", ["--no-auxiliary"]),
     "naive": ("ibc_sac_continuous.py", ["--no-curriculum", "--no-auxiliary"]),
     # naive RL as the EARL benchmark's baseline: forward goals from g_eval only, not from the target list
     "naive-eval-goals": ("ibc_sac_continuous.py", ["--no-curriculum", "--no-auxiliary", "--task-goals", "eval"]),
@@ -92,6 +95,7 @@ VARIANTS = {
 VARIANT_LABELS = {
     "ibc": "IBC",
     "ibc-no-bidirectional": "IBC w/o bidirectional",
+    "ibc-no-auxiliary": "IBC w/o auxiliary (not in the paper)",
     "naive": "w/o bidirectional & auxiliary (naive)",
     "naive-eval-goals": "naive, evaluation goals only (as EARL's)",
     "fbrl": "FBRL",
@@ -872,11 +876,16 @@ def run_summaries(curves: dict, threshold: float = 0.9) -> list:
     return lines
 
 
+ATTEMPT_BASE = ("step", "mode", "succeeded", "length")  # attempts.csv's first columns; any further ones are numbers
+
+
 def read_attempts_csv(path: str) -> dict:
-    """An attempts.csv (step,mode,succeeded,length; one row per attempt, at the step it ended) as
-    arrays: ``step``, ``auxiliary`` (the auxiliary agent's attempt), ``succeeded`` and ``length``
-    ({} if the file does not exist, cannot be read or holds no attempt).  Rows that are no attempt
-    row, and a torn last row, are reported in one line each and skipped, as in read_eval_csv."""
+    """An attempts.csv (one row per attempt, at the step it ended: step, mode, succeeded, length,
+    then, in runs of newer code, where the attempt started and ended: start_<i>, end_<i>,
+    start_to_rho0) as arrays: ``step``, ``auxiliary`` (the auxiliary agent's attempt),
+    ``succeeded``, ``length``, and one float array per further column under its own name ({} if
+    the file does not exist, cannot be read or holds no attempt).  Rows that are no attempt row,
+    and a torn last row, are reported in one line each and skipped, as in read_eval_csv."""
     if not os.path.exists(path):
         return {}
     try:
@@ -885,24 +894,29 @@ def read_attempts_csv(path: str) -> dict:
     except OSError as err:
         _report_row(path, 0, f"cannot be read ({err.strerror})")
         return {}
-    if lines[0] != "step,mode,succeeded,length":
-        _report_row(path, 1, "not an attempts.csv header (step,mode,succeeded,length)")
+    header = lines[0].split(",")
+    if tuple(header[:4]) != ATTEMPT_BASE:
+        _report_row(path, 1, f"not an attempts.csv header ({','.join(ATTEMPT_BASE)}, ...)")
         return {}
     rows = []
     for i, line in enumerate(lines[1:-1], start=2):
         fields = line.split(",")
-        if len(fields) == 4 and fields[1] in ("forward", "auxiliary") and fields[2] in ("0", "1"):
+        if len(fields) == len(header) and fields[1] in ("forward", "auxiliary") and fields[2] in ("0", "1"):
             try:
-                rows.append((int(fields[0]), fields[1] == "auxiliary", fields[2] == "1", int(fields[3])))
+                rows.append(
+                    (int(fields[0]), fields[1] == "auxiliary", fields[2] == "1", int(fields[3]))
+                    + tuple(float(x) for x in fields[4:])
+                )
                 continue
             except ValueError:
                 pass
-        _report_row(path, i, "not an attempt row (step,forward|auxiliary,0|1,length)")
+        _report_row(path, i, "not an attempt row (step,forward|auxiliary,0|1,length,...)")
     if len(lines) > 1 and lines[-1]:
         _report_row(path, len(lines), TORN_ROW)
     if not rows:
         return {}
-    return dict(zip(("step", "auxiliary", "succeeded", "length"), (np.array(col) for col in zip(*rows))))
+    names = ("step", "auxiliary", "succeeded", "length", *header[4:])
+    return dict(zip(names, (np.array(col) for col in zip(*rows))))
 
 
 def tensorboard_curriculum(run_dir: str) -> dict:

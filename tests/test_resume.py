@@ -199,9 +199,8 @@ def test_a_killed_run_resumes_with_every_attempt_row_up_to_its_checkpoint(tmp_pa
     ckpt = run_bookkeeping.load_checkpoint(run_bookkeeping.latest_checkpoint(str(run_dir)))
     counted = len(ckpt["run"]["log"]["recent_modes"])  # attempts the checkpoint knows of
     with open(run_dir / "attempts.csv") as f:
-        on_disk = [
-            line for line in f.read().split("\n")[1:] if line.count(",") == 3 and int(line.split(",")[0]) <= step
-        ]
+        header, *lines = f.read().split("\n")
+    on_disk = [line for line in lines if line.count(",") == header.count(",") and int(line.split(",")[0]) <= step]
     assert len(on_disk) == counted, "rows the checkpoint counts are missing from attempts.csv"
     res = subprocess.run(
         cmd + ["--total-timesteps", str(step + 200)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300

@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import helpers
+import numpy as np
 import pytest
 from helpers import ROOT, TINY, read_scalars
 
@@ -334,7 +335,7 @@ def test_the_eta_comes_from_the_recent_window_so_one_slow_interval_does_not_swin
     clock = [1000.0]
     monkeypatch.setattr(run_bookkeeping.time, "time", lambda: clock[0])
     args = ibc_sac_continuous.Args(env_id="PointUMaze")
-    log = run_bookkeeping.RunLog(args, str(tmp_path), 0, 100_000, ["success_rate"])
+    log = run_bookkeeping.RunLog(args, str(tmp_path), 0, 100_000, ["success_rate"], np.zeros((1, 2)))
     etas = []
     for step in range(1000, 31_000, 1000):
         clock[0] += 30.0 if step % 5000 == 0 else 10.0  # 1000 steps in 10 s; an evaluation every 5000 adds 20 s
