@@ -116,6 +116,10 @@ PRESETS = {
     "earl": (["ibc", "naive", "naive-eval-goals"], ["SawyerDoor", "TabletopManipulation"]),
     # not a figure of the paper: how the weight c of the initial-state term shapes Point-U-Maze's curriculum
     "c-study": (["ibc", "ibc-c0.3", "ibc-c0", "naive"], ["PointUMaze"]),
+    # the headline command's task at CPU scale: IBC against naive RL
+    "fetchpush": (["ibc", "naive"], ["FetchPush"]),
+    # not a figure of the paper: what the auxiliary agent and the curriculum each bring on the door
+    "door-auxiliary": (["ibc", "ibc-no-bidirectional", "ibc-no-auxiliary", "naive"], ["SawyerDoor"]),
 }
 # exit codes of a run stopped by a signal (it checkpointed and resumes): SIGHUP, SIGINT, SIGUSR1, SIGUSR2, SIGTERM
 INTERRUPTED = {129, 130, 138, 140, 143}
@@ -197,14 +201,19 @@ EARL_WINDOW = 50_000
 
 @dataclass
 class Args:
-    figure: Literal["main", "ablation", "reward-free", "auxiliary-ratio", "earl", "c-study"] = "ablation"
+    figure: Literal[
+        "main", "ablation", "reward-free", "auxiliary-ratio", "earl", "c-study", "fetchpush", "door-auxiliary"
+    ] = "ablation"
     """which figure of the paper (or 'earl': IBC and naive RL on the two EARL tasks; 'c-study': IBC with
-    c = 3, 0.3 and 0 in Eq. (hgg_cost), and naive RL, on PointUMaze): its preset gives the variants and env ids"""
+    c = 3, 0.3 and 0 in Eq. (hgg_cost), and naive RL, on PointUMaze; 'fetchpush': IBC and naive RL on
+    FetchPush; 'door-auxiliary': IBC, its two ablations and naive RL on the door): its preset gives the
+    variants and env ids"""
     env_ids: Optional[list[str]] = None
     """override the preset's env ids"""
-    variants: Optional[list[str]] = None
-    """override the preset's variants (ibc, ibc-no-bidirectional, naive, naive-eval-goals, fbrl,
-    oracle, c-learning, c-learning-curriculum, ibc-c0.3, ibc-c0)"""
+    # the help lists VARIANTS itself, so that it cannot go stale when a variant is added
+    variants: Annotated[
+        Optional[list[str]], tyro.conf.arg(help=f"override the preset's variants ({', '.join(VARIANTS)})")
+    ] = None
     seeds: list[int] = dataclasses.field(default_factory=lambda: [1, 2, 3, 4, 5])
     """seeds of every (env, variant)"""
     scale: Literal["paper", "cpu"] = "paper"
@@ -832,6 +841,7 @@ def plot(runs: list[Run], args: Args) -> None:
     if metric == "success_rate":
         table += run_summaries(curves)
     table += attempt_summaries(runs, args)
+    table += plot_attempt_starts(runs, args)
     table += plot_curriculum(runs, args)
     fig.savefig(png + ".tmp", dpi=120, format="png", bbox_inches="tight" if earl else None)
     with open(md + ".tmp", "w") as f:
@@ -1224,6 +1234,86 @@ def plot_curriculum(runs: list[Run], args: Args) -> list:
     os.replace(png + ".tmp", png)
     print(f"wrote {png}", flush=True)
     lines.insert(1, f"Curriculum figure: `{os.path.basename(png)}` (forward goals red, auxiliary goals blue).\n")
+    return lines
+
+
+def plot_attempt_starts(runs: list[Run], args: Args, bins: int = 10) -> list:
+    """Where forward attempts start over training: ``<figures-dir>/<figure>_starts.png``, one panel per run
+    whose attempts.csv has the ``start_to_rho0`` column, a box per tenth of the budget of the distance
+    of each forward attempt's start, phi_f(s_0), to the nearest rho_0 goal (on the door: how far the
+    handle is from closed when a forward attempt begins).  Returns the table's lines: per tenth, the
+    share of forward attempts that start at rho_0 (within the forward threshold), the median
+    distance, and how often forward attempts reached their goal from rho_0 and from elsewhere
+    ([] when no run has the column: nothing is drawn)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    logs = {r: read_attempts_csv(log_path(r.name, args, "attempts.csv")) for r in runs}
+    logs = {r: a for r, a in logs.items() if "start_to_rho0" in a}
+    if not logs:
+        return []
+    columns = min(len(logs), 3)
+    n_rows = -(-len(logs) // columns)
+    fig = Figure(figsize=(4.2 * columns, 3.0 * n_rows), dpi=120)
+    canvas = FigureCanvasAgg(fig)
+    lines = [
+        "\n## Where forward attempts start\n",
+        "Per tenth of the budget, forward attempts by the step they ended: the share that started at ρ_0 "
+        "(their start within the task's forward threshold of a ρ_0 goal), the median distance of their start "
+        "to the nearest ρ_0 goal (the task's goal units), and the share that reached their goal, of those that "
+        "started at ρ_0 and of the others (— where there is none).  Figure: "
+        f"`{args.figure}_starts.png`.\n",
+    ]
+    for k, (run, a) in enumerate(logs.items()):
+        task = envs_reset_free.get_task(run.env_id)
+        edges = [i * run.total_timesteps // bins for i in range(bins + 1)]
+        forward = ~a["auxiliary"]
+        at_rho0 = a["start_to_rho0"] <= task.threshold_f
+        boxes, cells = [], {key: [] for key in ("at", "median", "ok_at", "ok_away")}
+        for low, high in zip(edges, edges[1:]):
+            inside = forward & (a["step"] > low) & (a["step"] <= high)
+            boxes.append(a["start_to_rho0"][inside])
+            if not inside.any():
+                for key in cells:
+                    cells[key].append("—")
+                continue
+            cells["at"].append(f"{(at_rho0 & inside).sum() / inside.sum():.2f}")
+            cells["median"].append(f"{np.median(a['start_to_rho0'][inside]):.3f}")
+            for key, where in (("ok_at", inside & at_rho0), ("ok_away", inside & ~at_rho0)):
+                cells[key].append(f"{a['succeeded'][where].mean():.2f} (n={where.sum()})" if where.any() else "—")
+        ax = fig.add_subplot(n_rows, columns, k + 1)
+        ax.boxplot(
+            [b if len(b) else [np.nan] for b in boxes],
+            positions=range(bins),
+            widths=0.6,
+            showfliers=False,
+            medianprops=dict(color="C0"),
+        )
+        ax.axhline(task.threshold_f, color="0.5", lw=0.8, ls=":", label="forward threshold")
+        ax.set_xticks(range(bins), [fmt_steps(e) for e in edges[1:]], fontsize=6, rotation=45)
+        ax.set_title(f"{run.env_id}, {VARIANT_LABELS[run.variant]}, seed {run.seed}", fontsize=7)
+        ax.set_xlabel("tenth of the budget, ending at step", fontsize=6)
+        ax.set_ylabel(r"forward start: distance to $\rho_0$", fontsize=6)
+        ax.tick_params(labelsize=6)
+        ax.legend(fontsize=6, loc="upper right")
+        ax.grid(alpha=0.3)
+        lines += [
+            f"\n### `{run.name}`\n",
+            "| | " + " | ".join(f"{fmt_steps(lo)}–{fmt_steps(hi)}" for lo, hi in zip(edges, edges[1:])) + " |",
+            "|---|" + "---|" * bins,
+        ]
+        for key, label in (
+            ("at", "forward starts at ρ_0"),
+            ("median", "median distance to ρ_0"),
+            ("ok_at", "reached the goal, from ρ_0"),
+            ("ok_away", "reached the goal, from elsewhere"),
+        ):
+            lines.append(f"| {label} | " + " | ".join(cells[key]) + " |")
+    fig.tight_layout()
+    png = os.path.join(args.figures_dir, f"{args.figure}_starts.png")
+    canvas.print_png(png + ".tmp")
+    os.replace(png + ".tmp", png)
+    print(f"wrote {png}", flush=True)
     return lines
 
 

@@ -720,3 +720,38 @@ def test_a_hangup_while_the_run_is_still_starting_is_no_failure(tmp_path):
     code, out, err = interrupt_sweep(tmp_path, signal.SIGHUP, lambda log: True)  # its log exists: it was started
     check_interrupted(code, out, err)
     assert "by SIGHUP:" in err
+
+
+def test_the_start_figure_gives_where_forward_attempts_start_per_tenth_of_the_budget(tmp_path):
+    runs = reproduce.main(
+        ["--figure", "door-auxiliary", "--scale", "cpu", "--variants", "ibc", "naive", "--seeds", "1", "--dry-run"]
+    )
+    tenth = runs[0].total_timesteps // 10
+    threshold = envs_reset_free.get_task("SawyerDoor").threshold_f
+    args = reproduce.Args(figure="door-auxiliary", from_dir=str(tmp_path), figures_dir=str(tmp_path / "out"))
+    os.makedirs(args.figures_dir)
+    header = "step,mode,succeeded,length," + ",".join(f"{e}_{i}" for e in ("start", "end") for i in range(3))
+    # first tenth: two forward attempts from the shut door (one reached its goal), one from 0.2 away
+    # (reached), and an auxiliary attempt, which is no forward start; second tenth: one from 0.1 away
+    rows = [
+        (300, "forward", 0, 300, 0.0),
+        (400, "auxiliary", 1, 100, 0.3),
+        (700, "forward", 1, 300, threshold / 2),
+        (900, "forward", 1, 200, 0.2),
+        (tenth + 5, "forward", 0, 300, 0.1),
+    ]
+    text = header + ",start_to_rho0\n" + "".join(f"{s},{m},{ok},{n}" + ",0" * 6 + f",{d}\n" for s, m, ok, n, d in rows)
+    (tmp_path / f"{runs[0].name}.attempts.csv").write_text(text)
+    (tmp_path / f"{runs[1].name}.attempts.csv").write_text("step,mode,succeeded,length\n300,forward,0,300\n")
+    lines = reproduce.plot_attempt_starts(runs, args)
+    assert os.path.exists(tmp_path / "out" / "door-auxiliary_starts.png")
+    assert f"\n### `{runs[1].name}`\n" not in lines  # an attempts.csv without the start columns: no panel
+    table = lines[lines.index(f"\n### `{runs[0].name}`\n") + 1 :]
+    rest = " — |" * 8
+    assert table[2:] == [
+        "| forward starts at ρ_0 | 0.67 | 0.00 |" + rest,
+        f"| median distance to ρ_0 | {threshold / 2:.3f} | 0.100 |" + rest,  # of 0, threshold / 2, 0.2
+        "| reached the goal, from ρ_0 | 0.50 (n=2) | — |" + rest,
+        "| reached the goal, from elsewhere | 1.00 (n=1) | 0.00 (n=1) |" + rest,
+    ]
+    assert reproduce.plot_attempt_starts(runs[1:], args) == []
