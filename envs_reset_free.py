@@ -131,7 +131,7 @@ class Task:
     goal_clip_f: tuple  # (low, high) per goal dim for forward goals (+-inf = unclipped)
     goal_clip_a: tuple  # (low, high) per goal dim for auxiliary goals
     pool_min_displacement: float  # a forward attempt enters the trajectory pool if phi_f or phi_a moved more
-    # the curriculum picture (run_bookkeeping.curriculum_picture and reproduce's curriculum figure):
+    # the curriculum picture (benchmarks/figures.py: tensorboard's picture and reproduce's curriculum figure):
     # one CurriculumPanel per panel, side by side
     curriculum_panels: tuple
     # U(-x, x) jitter added to every target goal, drawn from the run's seed (PointUMaze's

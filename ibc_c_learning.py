@@ -3,8 +3,9 @@
 # ICLR 2021) in place of SAC: they learn from future-state classification and never see the environment
 # reward; success thresholds are used only by the switching rule and for reporting.  CleanRL-style single
 # file, repeating ibc_sac_continuous.py on purpose, in its order: Args -> networks and the agent -> replay
-# -> curriculum -> evaluation -> train(); then speed machinery and the flag checks (skip them on a first
-# read).  The bookkeeping (logs, signals, checkpoints) is in run_bookkeeping.py.
+# -> curriculum -> evaluation -> train() (what you read is what runs by default); then the forms only a
+# flag runs (--no-fused-critic, --bf16) and the flag checks (skip them on a first read).  The
+# bookkeeping (logs, signals, checkpoints) is in run_bookkeeping.py.
 #
 #   python ibc_c_learning.py --env-id FetchReach                 # the paper's variant (no curriculum)
 #   python ibc_c_learning.py --env-id FetchReach --curriculum    # with the bidirectional curriculum
@@ -14,9 +15,11 @@ import collections
 import math
 import os
 import random
+import sys
 import time
 import types
 from dataclasses import dataclass
+from functools import partial
 from typing import Annotated, Literal, Optional
 
 import numpy as np
@@ -144,20 +147,54 @@ def glorot_init(module):
         nn.init.zeros_(module.bias)
 
 
-class Classifier(nn.Module):
-    """Twin classifiers C_k(s, a, g) = sigmoid(logit_k), k = 1, 2, two independent MLPs on [x, a],
-    returning the logits stacked, (2, B) (downstream works in logit space, numerically stable).  By
-    default the runs use FusedClassifier, the same function as one batched ensemble (speed machinery)."""
+# The twin classifiers are written as they run: one two-member ensemble, one batched matmul per layer,
+# for the reason measured in ibc_sac_continuous.py (3-8 % faster updates in fp32 and 23-25 % under --bf16
+# on a 2-core CPU than with two separate MLPs).  Those two MLPs, the textbook form, are Classifier below
+# train() (--no-fused-critic); a test checks both give one function.
+class EnsembleLinear(nn.Module):
+    """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
 
-    def __init__(self, in_dim, act_dim, hidden_dim, depth):
+    def __init__(self, ensemble_size, in_dim, out_dim):
         super().__init__()
-        self.c1 = mlp(in_dim + act_dim, hidden_dim, depth, 1)
-        self.c2 = mlp(in_dim + act_dim, hidden_dim, depth, 1)
-        self.apply(glorot_init)
+        self.weight = nn.Parameter(torch.empty(ensemble_size, in_dim, out_dim))
+        self.bias = nn.Parameter(torch.zeros(ensemble_size, 1, out_dim))
+
+    def forward(self, x):
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class FusedClassifier(nn.Module):
+    """Twin classifiers C_k(s, a, g) = sigmoid(logit_k), k = 1, 2: two MLPs on [x, a] run side by
+    side as one ensemble, one batched matmul per layer, returning the logits stacked, (num_c, B)
+    (downstream works in logit space, numerically stable).  Classifier k's layer l is
+    ``layers[l].weight[k]`` (an nn.Linear weight transposed) and ``layers[l].bias[k]``."""
+
+    def __init__(self, in_dim, act_dim, hidden_dim, depth, num_c=2):
+        super().__init__()
+        self.num_c = num_c
+        dims = [in_dim + act_dim] + [hidden_dim] * depth + [1]
+        self.layers = nn.ModuleList(EnsembleLinear(num_c, a, b) for a, b in zip(dims[:-1], dims[1:]))
+        self.apply(self.init_weights)
+
+    @staticmethod
+    def init_weights(module):
+        """glorot_init, and an EnsembleLinear member by member."""
+        if isinstance(module, EnsembleLinear):
+            with torch.no_grad():
+                for e in range(module.weight.shape[0]):
+                    nn.init.xavier_uniform_(module.weight[e])
+                module.bias.zero_()
+        else:
+            glorot_init(module)
 
     def forward(self, x, action):
         h = torch.cat([x, action], dim=-1)
-        return torch.stack([self.c1(h).squeeze(-1), self.c2(h).squeeze(-1)])
+        h = h.unsqueeze(0).expand(self.num_c, *h.shape)
+        for i, layer in enumerate(self.layers):
+            h = layer(h)
+            if i < len(self.layers) - 1:
+                h = F.relu(h)
+        return h.squeeze(-1)
 
 
 class Actor(nn.Module):
@@ -213,7 +250,9 @@ class CLearningAgent:
     def __init__(self, in_dim, act_dim, args: Args, device):
         self.args, self.device = args, device
         self.actor = Actor(in_dim, act_dim, args.actor_hidden_dim, args.actor_hidden_depth).to(device)
-        classifier = FusedClassifier if args.fused_critic else Classifier  # the same function, the fused one faster
+        classifier = (
+            FusedClassifier if args.fused_critic else Classifier
+        )  # the same function; Classifier: --no-fused-critic
         self.critic = classifier(in_dim, act_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
         self.critic_target = classifier(in_dim, act_dim, args.critic_hidden_dim, args.critic_hidden_depth).to(device)
         self.critic_target.load_state_dict(self.critic.state_dict())
@@ -460,13 +499,76 @@ def values_at_every_state(states, mask, value_fn, v_min):
     return values
 
 
+def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_min, needed=None):
+    """match_curriculum's default value pass: V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can change
+    the matching of Eq. (hgg), ``v_min`` elsewhere (``values_at_every_state``, the reference, values
+    everywhere).  ``init_cost`` (N, K) is Eq. (hgg_cost)'s weighted initial-state term; ``needed`` is
+    how many rows of each target's column the matching can use (K when every trajectory is one row;
+    None: all).  The value term -value_scale * V lies in [0, B], B = -value_scale * v_min, so w_ij
+    lies in [lower_ij, lower_ij + B], lower_ij = init_cost_ij + min_t d_tj.  Three exact reductions:
+
+    * V depends on t only through phi_f(s_t) (``value_fn.goal_of(s_t)`` where it reads more of the
+      state): a run of states with the same goal (a block or door that did not move) is valued once.
+    * An optimal matching gives target j one of its ``needed`` cheapest rows (else moving j to a free
+      one would lower the total): a pair whose lower bound exceeds an upper bound on that needed-th
+      cheapest cost never enters it.  The bound starts at lower + B and tightens once each pair's
+      closest state is valued.
+    * In a pair that can enter it, a state whose distance exceeds the smallest cost term found so
+      far is never the argmin of min_t.
+
+    Skipped states get ``v_min``, which raises only costs that never enter the matching: the total
+    cost equals the full pass's, and so do the chosen (trajectory, t*) pairs when the optimum is
+    unique.  With sampled actions, a run of k equal goals gets one estimate of V where the full pass
+    drew k and kept the most optimistic (unbiased instead of biased upwards), so costs are not
+    identical in distribution.  Returns the values (N, T) and the number of states valued."""
+    n, t_max = mask.shape
+    goals = getattr(value_fn, "goal_of", task.phi_f_of)(states)  # what V reads of s_t (phi_f, or all of it)
+    new_goal = np.ones(mask.shape, dtype=bool)
+    new_goal[:, 1:] = np.any(goals[:, 1:] != goals[:, :-1], axis=-1)
+    new_goal &= mask
+    run = np.cumsum(new_goal.ravel()).reshape(mask.shape) - 1  # run of equal goals -> one id
+    run_value = np.zeros(int(new_goal.sum()))
+    done = np.zeros(len(run_value), dtype=bool)
+    heads = np.flatnonzero(new_goal.ravel())  # the first state of every run, row-major
+
+    def value(selected):
+        todo = np.unique(run[selected])
+        todo = todo[~done[todo]]
+        if len(todo):
+            first = np.zeros(n * t_max, dtype=bool)
+            first[heads[todo]] = True
+            run_value[todo] = value_fn(states[:, 0], states, first.reshape(mask.shape))  # one batched pass
+            done[todo] = True
+            check_finite({"values": run_value[todo]}, "curriculum")
+
+    d = np.where(mask[:, :, None], dist, np.inf)
+    closest = d.argmin(axis=1)  # (N, K)
+    lower = init_cost + np.take_along_axis(d, closest[:, None, :], axis=1)[:, 0]  # the cost if V were 0
+    live = np.ones(lower.shape, dtype=bool)  # pairs (i, j) that can enter the matching
+
+    def keep_the_cheapest(upper):
+        if needed is not None and needed < n:
+            live[:] &= lower <= np.partition(np.where(live, upper, np.inf), needed - 1, axis=0)[needed - 1]
+
+    keep_the_cheapest(lower - value_scale * v_min)
+    at_closest = np.zeros(mask.shape, dtype=bool)
+    at_closest[np.nonzero(live)[0], closest[live]] = True
+    value(at_closest)
+    known = done[run] & mask
+    term = np.where(known[:, :, None], d - value_scale * run_value[run][:, :, None], np.inf)
+    bound = term.min(axis=1)  # (N, K): min_t of the cost term is at most this
+    keep_the_cheapest(init_cost + bound)
+    value(mask & ~known & ((d <= bound[:, None, :]) & live[:, None, :]).any(axis=2))
+    return np.where(mask & done[run], run_value[run], v_min), int(done.sum())
+
+
 def match_curriculum(
     task, states, mask, value_fn, target_inits, target_goals, c, value_scale, v_min, method="mcmf", exhaustive=False
 ):
     """Eq. (hgg): the K pool states, one per target, that minimise the total cost of Eq. (hgg_cost)
     under Eq. (with_constraint) (each trajectory supplies at most one state).  The cost reads V at
     every pool state (``values_at_every_state``, ``exhaustive=True``); by default it goes through
-    ``pool_values`` (speed machinery), which values only the states that can enter the matching: the
+    ``pool_values`` (faster: exact reductions), which values only the states that can enter the matching: the
     same total cost, and the same chosen states when the optimum is unique.  With fewer distinct
     trajectories than targets the pool is repeated, only as often as needed (ceil(K / N) copies).
     Returns the chosen trajectory and t* per target, the total cost, and the share of states valued."""
@@ -613,6 +715,27 @@ def draw_goal(task, goals, mode, obs, goal_draws, task_goal):
     return task_goal() if mode == "forward" else goal
 
 
+def logits_for_many_actions(classifier, x, actions):
+    """Logits for M actions per state, actions (M, B, A) -> (2, M, B), float32: what
+    make_value_fn averages.  A FusedClassifier runs the state part of its first layer once per
+    state, under bf16 autocast when its forward runs in bf16; any other classifier runs its
+    forward once on all M x B (state, action) pairs."""
+    m, b, a = actions.shape
+    if not isinstance(classifier, FusedClassifier):
+        return classifier(x.expand(m, *x.shape).reshape(m * b, -1), actions.reshape(m * b, a)).view(-1, m, b)
+    with torch.autocast(x.device.type, torch.bfloat16, enabled=getattr(classifier, "runs_in_bf16", False)):
+        first = classifier.layers[0]
+        n_x = x.shape[-1]
+        h_state = torch.baddbmm(first.bias, x.unsqueeze(0).expand(classifier.num_c, *x.shape), first.weight[:, :n_x])
+        h_action = torch.bmm(actions.reshape(1, m * b, a).expand(classifier.num_c, m * b, a), first.weight[:, n_x:])
+        h = F.relu(h_action.view(classifier.num_c, m, b, -1) + h_state.unsqueeze(1)).view(classifier.num_c, m * b, -1)
+        for i, layer in enumerate(classifier.layers[1:]):
+            h = layer(h)
+            if i < len(classifier.layers) - 2:
+                h = F.relu(h)
+    return h.view(classifier.num_c, m, b).float()
+
+
 def make_value_fn(agent: CLearningAgent, task, num_samples, gamma, goal_of, chunk=512):
     """The value proxy of C-learning for Eq. (hgg_cost).  The classifier estimates C(s, a, g) =
     p+(g | s, a) / (p+(g | s, a) + p(g)), the probability that g is a discounted-future state of
@@ -684,6 +807,43 @@ def evaluate(agent: CLearningAgent, eval_env, num_episodes, record=False, view=l
 
 
 # ==== Algorithm 1: the non-episodic loop ==========================================================
+@dataclass
+class LoopState:
+    """What the loop of train() carries from one env step to the next: a checkpoint keeps it and a
+    resumed run gets it back."""
+
+    mode: str  # O of Algorithm 1: the agent of the attempt in progress, "forward" or "auxiliary"
+    obs: dict  # s, with the attempt's goal g
+    attempt: dict  # the transitions of the attempt in progress (TRANSITION's keys)
+    n_forward: int = 0  # finished forward attempts
+    eval_success: float = float("nan")  # the deployed policy's success at its last evaluation
+    last_eval_step: int = 0
+    deployed_policy_metric: float = 0.0  # D(A) of Eq. (arl), with J = success rate and J(pi*) = 1
+
+
+def evaluate_deployed(evaluation, loop: LoopState, step: int, run) -> None:
+    """Run ``evaluation`` (the deployed forward policy on the evaluation env: its metrics and the
+    frames of its first episode) at ``step`` and log it with D(A) of Eq. (arl): the policy deployed
+    during (last evaluation, step] is the one evaluated last, so that interval is charged 1 - its
+    success."""
+    metrics, frames = evaluation()
+    if step > loop.last_eval_step:
+        loop.deployed_policy_metric += (1.0 - loop.eval_success) * (step - loop.last_eval_step)
+    loop.last_eval_step, loop.eval_success = step, metrics["success_rate"]
+    run.evaluation(step, metrics | {"deployed_policy_metric": loop.deployed_policy_metric}, frames)
+
+
+def make_envs(args, env=None, eval_env=None):
+    """The training env (the oracle trains episodically on the evaluation task) and the evaluation
+    env, each unless given.  Rendering never changes the simulation, so a video changes no logged number."""
+    if env is None:
+        env = (envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env)(args.env_id, seed=args.seed)
+    if eval_env is None:
+        render_mode = "rgb_array" if args.capture_video else None
+        eval_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 10_000, render_mode=render_mode)
+    return env, eval_env
+
+
 def train(args: Args, env=None, eval_env=None):
     task = envs_reset_free.get_task(args.env_id)
     total_timesteps = args.total_timesteps or task.total_timesteps
@@ -693,13 +853,7 @@ def train(args: Args, env=None, eval_env=None):
     torch.backends.cudnn.deterministic = args.torch_deterministic
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     rng = np.random.default_rng(args.seed)
-
-    # ---- envs: the oracle trains episodically on the evaluation task ---------------------------
-    if env is None:
-        env = (envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env)(args.env_id, seed=args.seed)
-    if eval_env is None:  # rendering never changes the simulation, so a video changes no logged number
-        render_mode = "rgb_array" if args.capture_video else None
-        eval_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 10_000, render_mode=render_mode)
+    env, eval_env = make_envs(args, env, eval_env)
 
     # ---- Algorithm 1, line 1 (input): the two agents, each with its own replay buffer (no rewards stored)
     modes = ("forward", "auxiliary") if (args.auxiliary and not args.oracle) else ("forward",)
@@ -721,32 +875,21 @@ def train(args: Args, env=None, eval_env=None):
     goal_of = (lambda states: states) if args.goal_space == "state" else task.phi_f_of  # what the classifier reads
     value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma, goal_of)
 
-    # The oracle trains episodically on the evaluation task itself, so its attempts are the
-    # evaluation episodes (eval horizon); reset-free attempts last the task's attempt length.
-    attempt_length = task.eval_horizon if args.oracle else task.attempt_length
+    attempt_length = task.eval_horizon if args.oracle else task.attempt_length  # the oracle's are eval episodes
+    evaluation = partial(evaluate, agents["forward"], eval_env, args.num_eval_episodes, args.capture_video, view)
 
-    # ---- state of the loop ------------------------------------------------------------------
-    deployed_policy_metric = 0.0  # Eq. (arl) with J = success rate, J(pi*) = 1
-    last_eval_step, eval_success = 0, float("nan")
-    n_forward = 0  # finished forward attempts
     # Algorithm 1, line 2: s ~ rho_0 by env.reset(), once; O = {f}.  Line 4 for the first attempt:
     # its curriculum goal.
-    obs, _ = env.reset(seed=args.seed)
-    mode = "forward"
+    loop = LoopState(mode="forward", obs=env.reset(seed=args.seed)[0], attempt={k: [] for k in TRANSITION})
     if not args.oracle:
-        obs = env.set_goal(draw_goal(task, goal_source, mode, obs, args.goal_draws, task_goal), mode)
-    attempt = {k: [] for k in TRANSITION}  # the transitions of the attempt in progress
+        loop.obs = env.set_goal(
+            draw_goal(task, goal_source, "forward", loop.obs, args.goal_draws, task_goal), "forward"
+        )
 
-    # ---- bookkeeping (skip on a first read): logs, checkpoints, signals; a resumed run goes on
-    # exactly where its checkpoint left off
+    # ---- bookkeeping (skip on a first read): logs, checkpoints, signals.  A resumed run restores
+    # everything handed to run.start, loop included, and goes on exactly where its checkpoint left off.
     with run_bookkeeping.Run(args, total_timesteps, EVAL_COLUMNS, env, eval_env, task.phi_f_of(init_obs)) as run:
-
-        def loop_state():  # what a checkpoint keeps of the variables above
-            return mode, obs, n_forward, attempt, eval_success, deployed_policy_metric, last_eval_step
-
-        saved = run.start(loop_state, agents=agents, buffers=buffers, pool=pool, goal_source=goal_source, rng=rng)
-        if saved:
-            mode, obs, n_forward, attempt, eval_success, deployed_policy_metric, last_eval_step = saved
+        start = run.start(loop, agents=agents, buffers=buffers, pool=pool, goal_source=goal_source, rng=rng)
 
         # Algorithm 1, lines 3 and 5 in one loop over env steps: an attempt (line 5's inner loop)
         # ends at its goal or its length, then lines 12-17 run and the next attempt starts.  Two
@@ -754,20 +897,12 @@ def train(args: Args, env=None, eval_env=None):
         # transitions stored so far, and transitions enter the buffer (line 8) when their attempt
         # ends.  C-learning's relabelling needs only s', so the second one only keeps this loop
         # the same as ibc_sac_continuous.py's, where HER relabels with the attempt's later states.
-        for global_step in run.steps():  # up to total_timesteps, included: the last pass only evaluates
-            if global_step % args.eval_frequency == 0 or global_step == total_timesteps:
-                # ---- evaluation of the deployed (forward) policy --------------------------------
-                metrics, frames = evaluate(
-                    agents["forward"], eval_env, args.num_eval_episodes, args.capture_video, view
-                )
-                # Eq. (arl): the policy deployed during (last_eval_step, global_step] is the one
-                # evaluated at last_eval_step, so that interval is charged 1 - its success.
-                if global_step > last_eval_step:
-                    deployed_policy_metric += (1.0 - eval_success) * (global_step - last_eval_step)
-                last_eval_step, eval_success = global_step, metrics["success_rate"]
-                run.evaluation(global_step, metrics | {"deployed_policy_metric": deployed_policy_metric}, frames)
-            if global_step == total_timesteps:
+        for global_step in range(start, total_timesteps):
+            if run.between_steps(global_step):  # the progress line, checkpoints; a stop signal ends the loop
                 break
+            if global_step % args.eval_frequency == 0:
+                evaluate_deployed(evaluation, loop, global_step, run)
+            mode, obs = loop.mode, loop.obs
             agent, buffer = agents[mode], buffers[mode]
 
             # ---- line 6: act; line 9: update only the acting agent (one gradient step per env step)
@@ -777,97 +912,65 @@ def train(args: Args, env=None, eval_env=None):
             else:
                 action = agent.act(agent_input(seen), deterministic=False)
             if global_step >= args.learning_starts and len(buffer) > 0:
-                run.record_losses(mode, agent.update(buffer.sample(args.batch_size), global_step))
+                losses = agent.update(buffer.sample(args.batch_size), global_step)
+                run.record_losses(mode, losses)
 
             next_obs, _reward, terminated, truncated, info = env.step(action)  # line 7; the reward is never used
             transition = (obs["observation"], seen["achieved_goal"], action)  # s, its goal in the classifier's view, a
             transition += (next_obs["observation"], view(next_obs, mode)["achieved_goal"])  # s', its goal
             for key, value in zip(TRANSITION, transition):
-                attempt[key].append(value)
-            obs = next_obs  # line 10: s <- s'
+                loop.attempt[key].append(value)
+            loop.obs = next_obs  # line 10: s <- s'
 
             # ---- attempt boundary: success or attempt length (the env never ends one itself) ---
             # success thresholds enter only here (the switching rule) and in reporting
-            succeeded = bool(info["is_success"])
+            succeeded, attempt, n = bool(info["is_success"]), loop.attempt, len(loop.attempt["action"])
             hard_reset = truncated and not args.oracle
-            if succeeded or len(attempt["action"]) >= attempt_length or truncated or terminated:
+            if succeeded or n >= attempt_length or truncated or terminated:
                 buffer.add_attempt(**attempt)  # line 8, for the whole attempt
-                run.attempt(
-                    global_step + 1, mode, succeeded, len(attempt["action"]), attempt["obs"][0], obs["observation"]
-                )
+                run.attempt(global_step + 1, mode, succeeded, n, attempt["obs"][0], next_obs["observation"])
                 if mode == "forward":
-                    n_forward += 1
+                    loop.n_forward += 1
                     if args.curriculum and not args.oracle:  # the pool is read only by curriculum updates
                         pool.add(np.concatenate([attempt["obs"][:1], attempt["next_obs"]]))  # s_0 ... s_T
 
                 if args.oracle or hard_reset:
                     # a true reset: the oracle before every attempt; reset-free runs only at the
                     # env's hard-reset horizon (EARL's occasional resets), which skips the switch
-                    obs, _ = env.reset()
-                    mode = "forward"
+                    loop.obs, loop.mode = env.reset()[0], "forward"
                     if hard_reset and args.task_goals == "eval":  # reset() commanded a training goal
-                        obs = env.set_goal(task_goal(), mode)
+                        loop.obs = env.set_goal(task_goal(), loop.mode)
                 else:
                     # Algorithm 1, lines 12-14: update T-hat by solving Eq. (hgg) once every N forward attempts
-                    if args.curriculum and mode == "forward" and n_forward % args.curriculum_update_frequency == 0:
+                    if args.curriculum and mode == "forward" and loop.n_forward % args.curriculum_update_frequency == 0:
                         curriculum_stats = goal_source.update(pool, value_fn)
                         run.curriculum(global_step, curriculum_stats, goal_source)
                     # Algorithm 1, lines 15-17: the switching rule; then line 4: the next curriculum goal
-                    mode = next_mode(mode, succeeded, "auxiliary" in agents, args.always_auxiliary)
-                    goal = draw_goal(task, goal_source, mode, obs, args.goal_draws, task_goal)
-                    obs = env.set_goal(goal, mode)
-                attempt = {k: [] for k in TRANSITION}
+                    loop.mode = next_mode(mode, succeeded, "auxiliary" in agents, args.always_auxiliary)
+                    goal = draw_goal(task, goal_source, loop.mode, loop.obs, args.goal_draws, task_goal)
+                    loop.obs = env.set_goal(goal, loop.mode)
+                loop.attempt = {k: [] for k in TRANSITION}
+
+        if run.finish():  # the budget reached: the last checkpoint, then the final evaluation
+            evaluate_deployed(evaluation, loop, total_timesteps, run)
     return run.result()
 
 
-# ==== Speed machinery (skip on a first read): the fused twin classifiers, bf16 autocast, the pruned value pass ====
-# Each piece is a default (or --bf16) because it is faster, and computes what the plain form above does
-# (the tests compare them).  ---- The twin classifiers as one fused ensemble (--fused-critic): the fused
-# form of ibc_sac_continuous.py's twin Q, for the reason measured there (3-8 % faster updates in fp32 and
-# 23-25 % under --bf16 on a 2-core CPU than with two separate heads).
-class EnsembleLinear(nn.Module):
-    """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
+# ==== Forms that run only under a flag (skip on a first read): the textbook twin classifiers, bf16 ====
+# Each computes what the code above does (the tests compare them); --no-fused-critic and --bf16 pick them.
+class Classifier(nn.Module):
+    """FusedClassifier's function written as two independent MLPs on [x, a] (--no-fused-critic),
+    returning the logits stacked, (2, B)."""
 
-    def __init__(self, ensemble_size, in_dim, out_dim):
+    def __init__(self, in_dim, act_dim, hidden_dim, depth):
         super().__init__()
-        self.weight = nn.Parameter(torch.empty(ensemble_size, in_dim, out_dim))
-        self.bias = nn.Parameter(torch.zeros(ensemble_size, 1, out_dim))
-
-    def forward(self, x):
-        return torch.baddbmm(self.bias, x, self.weight)
-
-
-class FusedClassifier(nn.Module):
-    """Classifier's function: the two MLPs on [x, a] run side by side as one ensemble, one
-    batched matmul per layer.  Classifier k's layer l is ``layers[l].weight[k]`` (an nn.Linear
-    weight transposed) and ``layers[l].bias[k]``; forward returns the logits stacked, (num_c, B)."""
-
-    def __init__(self, in_dim, act_dim, hidden_dim, depth, num_c=2):
-        super().__init__()
-        self.num_c = num_c
-        dims = [in_dim + act_dim] + [hidden_dim] * depth + [1]
-        self.layers = nn.ModuleList(EnsembleLinear(num_c, a, b) for a, b in zip(dims[:-1], dims[1:]))
-        self.apply(self.init_weights)
-
-    @staticmethod
-    def init_weights(module):
-        """glorot_init, and an EnsembleLinear member by member."""
-        if isinstance(module, EnsembleLinear):
-            with torch.no_grad():
-                for e in range(module.weight.shape[0]):
-                    nn.init.xavier_uniform_(module.weight[e])
-                module.bias.zero_()
-        else:
-            glorot_init(module)
+        self.c1 = mlp(in_dim + act_dim, hidden_dim, depth, 1)
+        self.c2 = mlp(in_dim + act_dim, hidden_dim, depth, 1)
+        self.apply(glorot_init)
 
     def forward(self, x, action):
         h = torch.cat([x, action], dim=-1)
-        h = h.unsqueeze(0).expand(self.num_c, *h.shape)
-        for i, layer in enumerate(self.layers):
-            h = layer(h)
-            if i < len(self.layers) - 1:
-                h = F.relu(h)
-        return h.squeeze(-1)
+        return torch.stack([self.c1(h).squeeze(-1), self.c2(h).squeeze(-1)])
 
 
 # ---- --bf16: the networks' forwards under bfloat16 autocast -----------------------------------
@@ -886,91 +989,6 @@ def forward_in_bf16(net, *inputs):
     with torch.autocast(device_type=next(net.parameters()).device.type, dtype=torch.bfloat16):
         out = type(net).forward(net, *inputs)
     return out.float() if isinstance(out, torch.Tensor) else tuple(o.float() for o in out)
-
-
-# ---- the curriculum's value pass: many actions per state, and only the states that matter ------
-def logits_for_many_actions(classifier, x, actions):
-    """Logits for M actions per state, actions (M, B, A) -> (2, M, B), float32: what
-    make_value_fn averages.  A FusedClassifier runs the state part of its first layer once per
-    state, under bf16 autocast when its forward runs in bf16; any other classifier runs its
-    forward once on all M x B (state, action) pairs."""
-    m, b, a = actions.shape
-    if not isinstance(classifier, FusedClassifier):
-        return classifier(x.expand(m, *x.shape).reshape(m * b, -1), actions.reshape(m * b, a)).view(-1, m, b)
-    with torch.autocast(x.device.type, torch.bfloat16, enabled=getattr(classifier, "runs_in_bf16", False)):
-        first = classifier.layers[0]
-        n_x = x.shape[-1]
-        h_state = torch.baddbmm(first.bias, x.unsqueeze(0).expand(classifier.num_c, *x.shape), first.weight[:, :n_x])
-        h_action = torch.bmm(actions.reshape(1, m * b, a).expand(classifier.num_c, m * b, a), first.weight[:, n_x:])
-        h = F.relu(h_action.view(classifier.num_c, m, b, -1) + h_state.unsqueeze(1)).view(classifier.num_c, m * b, -1)
-        for i, layer in enumerate(classifier.layers[1:]):
-            h = layer(h)
-            if i < len(classifier.layers) - 2:
-                h = F.relu(h)
-    return h.view(classifier.num_c, m, b).float()
-
-
-def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_min, needed=None):
-    """match_curriculum's default value pass: V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can change
-    the matching of Eq. (hgg), ``v_min`` elsewhere (``values_at_every_state``, the reference, values
-    everywhere).  ``init_cost`` (N, K) is Eq. (hgg_cost)'s weighted initial-state term; ``needed`` is
-    how many rows of each target's column the matching can use (K when every trajectory is one row;
-    None: all).  The value term -value_scale * V lies in [0, B], B = -value_scale * v_min, so w_ij
-    lies in [lower_ij, lower_ij + B], lower_ij = init_cost_ij + min_t d_tj.  Three exact reductions:
-
-    * V depends on t only through phi_f(s_t) (``value_fn.goal_of(s_t)`` where it reads more of the
-      state): a run of states with the same goal (a block or door that did not move) is valued once.
-    * An optimal matching gives target j one of its ``needed`` cheapest rows (else moving j to a free
-      one would lower the total): a pair whose lower bound exceeds an upper bound on that needed-th
-      cheapest cost never enters it.  The bound starts at lower + B and tightens once each pair's
-      closest state is valued.
-    * In a pair that can enter it, a state whose distance exceeds the smallest cost term found so
-      far is never the argmin of min_t.
-
-    Skipped states get ``v_min``, which raises only costs that never enter the matching: the total
-    cost equals the full pass's, and so do the chosen (trajectory, t*) pairs when the optimum is
-    unique.  With sampled actions, a run of k equal goals gets one estimate of V where the full pass
-    drew k and kept the most optimistic (unbiased instead of biased upwards), so costs are not
-    identical in distribution.  Returns the values (N, T) and the number of states valued."""
-    n, t_max = mask.shape
-    goals = getattr(value_fn, "goal_of", task.phi_f_of)(states)  # what V reads of s_t (phi_f, or all of it)
-    new_goal = np.ones(mask.shape, dtype=bool)
-    new_goal[:, 1:] = np.any(goals[:, 1:] != goals[:, :-1], axis=-1)
-    new_goal &= mask
-    run = np.cumsum(new_goal.ravel()).reshape(mask.shape) - 1  # run of equal goals -> one id
-    run_value = np.zeros(int(new_goal.sum()))
-    done = np.zeros(len(run_value), dtype=bool)
-    heads = np.flatnonzero(new_goal.ravel())  # the first state of every run, row-major
-
-    def value(selected):
-        todo = np.unique(run[selected])
-        todo = todo[~done[todo]]
-        if len(todo):
-            first = np.zeros(n * t_max, dtype=bool)
-            first[heads[todo]] = True
-            run_value[todo] = value_fn(states[:, 0], states, first.reshape(mask.shape))  # one batched pass
-            done[todo] = True
-            check_finite({"values": run_value[todo]}, "curriculum")
-
-    d = np.where(mask[:, :, None], dist, np.inf)
-    closest = d.argmin(axis=1)  # (N, K)
-    lower = init_cost + np.take_along_axis(d, closest[:, None, :], axis=1)[:, 0]  # the cost if V were 0
-    live = np.ones(lower.shape, dtype=bool)  # pairs (i, j) that can enter the matching
-
-    def keep_the_cheapest(upper):
-        if needed is not None and needed < n:
-            live[:] &= lower <= np.partition(np.where(live, upper, np.inf), needed - 1, axis=0)[needed - 1]
-
-    keep_the_cheapest(lower - value_scale * v_min)
-    at_closest = np.zeros(mask.shape, dtype=bool)
-    at_closest[np.nonzero(live)[0], closest[live]] = True
-    value(at_closest)
-    known = done[run] & mask
-    term = np.where(known[:, :, None], d - value_scale * run_value[run][:, :, None], np.inf)
-    bound = term.min(axis=1)  # (N, K): min_t of the cost term is at most this
-    keep_the_cheapest(init_cost + bound)
-    value(mask & ~known & ((d <= bound[:, None, :]) & live[:, None, :]).any(axis=2))
-    return np.where(mask & done[run], run_value[run], v_min), int(done.sum())
 
 
 # ==== Flag checks (bookkeeping: skip on a first read); the checks both scripts share are in run_bookkeeping.py ====
@@ -1005,7 +1023,18 @@ def evaluate_trained(args: Args) -> dict:
 
 
 def main(argv=None):
-    return run_bookkeeping.main(Args, train, check_args, argv, evaluate_trained)
+    """Parse the flags and refuse bad ones (one line each, exit 2); then train, or with --evaluate
+    evaluate a trained run.  A run stopped by a signal exits with 128 + the signal's number."""
+    args = run_bookkeeping.parse_args(Args, argv)
+    with run_bookkeeping.one_line_errors():
+        if args.evaluate is not None:
+            run_bookkeeping.refuse(run_bookkeeping.check_evaluate_args(args))
+            return evaluate_trained(args)
+        run_bookkeeping.refuse(check_args(args))
+        result = train(args)
+    if result["stopped_by"]:
+        sys.exit(128 + result["stopped_by"])
+    return result
 
 
 if __name__ == "__main__":

@@ -1,9 +1,10 @@
 # IBC: Demonstration-free Autonomous RL via Implicit and Bidirectional Curriculum
 # (Kim, Cho & Kim, ICML 2023), with SAC + HER agents.  CleanRL-style single file: read it top to bottom
 # next to the paper -- Args -> networks and the SAC agent -> HER buffer -> curriculum -> evaluation ->
-# train(), the non-episodic loop of Algorithm 1.  After train(): speed machinery (faster forms of the plain
-# code above, tested equal to it, the defaults) and the flag checks: skip them on a first read.  The
-# bookkeeping (logs, signals, checkpoints) is in run_bookkeeping.py.
+# train(), the non-episodic loop of Algorithm 1.  What you read is what runs by default; after train()
+# come the forms only a flag runs (--no-fused-critic, --bf16, each tested equal to the code above) and
+# the flag checks: skip them on a first read.  The bookkeeping (logs, signals, checkpoints) is in
+# run_bookkeeping.py.
 #
 #   python ibc_sac_continuous.py --env-id FetchPush                    # IBC
 #   python ibc_sac_continuous.py --env-id FetchPush --no-curriculum    # IBC w/o bidirectional curriculum
@@ -17,9 +18,11 @@ import collections
 import math
 import os
 import random
+import sys
 import time
 import types
 from dataclasses import dataclass
+from functools import partial
 from typing import Annotated, Literal, Optional
 
 import numpy as np
@@ -150,21 +153,55 @@ def orthogonal_init(module):
         nn.init.zeros_(module.bias)
 
 
-class Critic(nn.Module):
-    """Twin Q: a shared trunk, then two independent Q heads Q1, Q2, each an MLP on [trunk(x), a].
-    forward returns (Q1, Q2) stacked, shape (2, B).  (By default the runs use FusedCritic, the
-    same function with both heads as one batched ensemble: speed machinery, below train().)"""
+# The twin Q is written as it runs: both heads as one two-member ensemble, one batched matmul per
+# layer.  On a 2-core CPU at the paper's sizes (benchmarks/bench_fused_critic.py) an update is 3-8 %
+# faster in fp32 and 23-25 % faster under --bf16 than with two separate MLP heads.  Those two MLPs,
+# the textbook form, are Critic below train() (--no-fused-critic); a test checks both give one function.
+class EnsembleLinear(nn.Module):
+    """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
 
-    def __init__(self, in_dim, act_dim, trunk_dim, hidden_dim, depth):
+    def __init__(self, ensemble_size, in_dim, out_dim):
         super().__init__()
+        self.weight = nn.Parameter(torch.empty(ensemble_size, in_dim, out_dim))
+        self.bias = nn.Parameter(torch.zeros(ensemble_size, 1, out_dim))
+
+    def forward(self, x):
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class FusedCritic(nn.Module):
+    """Twin Q: a shared trunk, then two independent Q heads Q1, Q2, each an MLP on [trunk(x), a],
+    run side by side as one ensemble, one batched matmul per layer.  Head e's layer l is
+    ``heads[l].weight[e]`` (an nn.Linear weight transposed) and ``heads[l].bias[e]``; forward
+    returns (Q1, Q2) stacked, shape (num_q, B)."""
+
+    def __init__(self, in_dim, act_dim, trunk_dim, hidden_dim, depth, num_q=2):
+        super().__init__()
+        self.num_q = num_q
         self.trunk = nn.Sequential(nn.Linear(in_dim, trunk_dim), nn.LayerNorm(trunk_dim), nn.Tanh())
-        self.q1 = mlp(trunk_dim + act_dim, hidden_dim, depth, 1)
-        self.q2 = mlp(trunk_dim + act_dim, hidden_dim, depth, 1)
-        self.apply(orthogonal_init)
+        dims = [trunk_dim + act_dim] + [hidden_dim] * depth + [1]
+        self.heads = nn.ModuleList(EnsembleLinear(num_q, a, b) for a, b in zip(dims[:-1], dims[1:]))
+        self.apply(self.init_weights)
+
+    @staticmethod
+    def init_weights(module):
+        """orthogonal_init, and an EnsembleLinear member by member."""
+        if isinstance(module, EnsembleLinear):
+            with torch.no_grad():
+                for w in module.weight:  # a member is (in, out): an nn.Linear weight transposed
+                    w.copy_(nn.init.orthogonal_(torch.empty(w.shape[1], w.shape[0])).T)
+                module.bias.zero_()
+        else:
+            orthogonal_init(module)
 
     def forward(self, x, action):
         h = torch.cat([self.trunk(x), action], dim=-1)
-        return torch.stack([self.q1(h).squeeze(-1), self.q2(h).squeeze(-1)])
+        h = h.unsqueeze(0).expand(self.num_q, *h.shape)
+        for i, layer in enumerate(self.heads):
+            h = layer(h)
+            if i < len(self.heads) - 1:
+                h = F.relu(h)
+        return h.squeeze(-1)
 
 
 class Actor(nn.Module):
@@ -200,7 +237,7 @@ class SACAgent:
     def __init__(self, in_dim, act_dim, args: Args, device):
         self.args, self.device = args, device
         self.actor = Actor(in_dim, act_dim, args.trunk_dim, args.actor_hidden_dim, args.actor_hidden_depth).to(device)
-        critic = FusedCritic if args.fused_critic else Critic  # the same function, FusedCritic faster (speed machinery)
+        critic = FusedCritic if args.fused_critic else Critic  # the same function; Critic: --no-fused-critic
         sizes = (in_dim, act_dim, args.trunk_dim, args.critic_hidden_dim, args.critic_hidden_depth)
         self.critic, self.critic_target = critic(*sizes).to(device), critic(*sizes).to(device)
         self.critic_target.load_state_dict(self.critic.state_dict())
@@ -463,13 +500,76 @@ def values_at_every_state(states, mask, value_fn, v_min):
     return values
 
 
+def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_min, needed=None):
+    """match_curriculum's default value pass: V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can change
+    the matching of Eq. (hgg), ``v_min`` elsewhere (``values_at_every_state``, the reference, values
+    everywhere).  ``init_cost`` (N, K) is Eq. (hgg_cost)'s weighted initial-state term; ``needed`` is
+    how many rows of each target's column the matching can use (K when every trajectory is one row;
+    None: all).  The value term -value_scale * V lies in [0, B], B = -value_scale * v_min, so w_ij
+    lies in [lower_ij, lower_ij + B], lower_ij = init_cost_ij + min_t d_tj.  Three exact reductions:
+
+    * V depends on t only through phi_f(s_t) (``value_fn.goal_of(s_t)`` where it reads more of the
+      state): a run of states with the same goal (a block or door that did not move) is valued once.
+    * An optimal matching gives target j one of its ``needed`` cheapest rows (else moving j to a free
+      one would lower the total): a pair whose lower bound exceeds an upper bound on that needed-th
+      cheapest cost never enters it.  The bound starts at lower + B and tightens once each pair's
+      closest state is valued.
+    * In a pair that can enter it, a state whose distance exceeds the smallest cost term found so
+      far is never the argmin of min_t.
+
+    Skipped states get ``v_min``, which raises only costs that never enter the matching: the total
+    cost equals the full pass's, and so do the chosen (trajectory, t*) pairs when the optimum is
+    unique.  With sampled actions, a run of k equal goals gets one estimate of V where the full pass
+    drew k and kept the most optimistic (unbiased instead of biased upwards), so costs are not
+    identical in distribution.  Returns the values (N, T) and the number of states valued."""
+    n, t_max = mask.shape
+    goals = getattr(value_fn, "goal_of", task.phi_f_of)(states)  # what V reads of s_t (phi_f, or all of it)
+    new_goal = np.ones(mask.shape, dtype=bool)
+    new_goal[:, 1:] = np.any(goals[:, 1:] != goals[:, :-1], axis=-1)
+    new_goal &= mask
+    run = np.cumsum(new_goal.ravel()).reshape(mask.shape) - 1  # run of equal goals -> one id
+    run_value = np.zeros(int(new_goal.sum()))
+    done = np.zeros(len(run_value), dtype=bool)
+    heads = np.flatnonzero(new_goal.ravel())  # the first state of every run, row-major
+
+    def value(selected):
+        todo = np.unique(run[selected])
+        todo = todo[~done[todo]]
+        if len(todo):
+            first = np.zeros(n * t_max, dtype=bool)
+            first[heads[todo]] = True
+            run_value[todo] = value_fn(states[:, 0], states, first.reshape(mask.shape))  # one batched pass
+            done[todo] = True
+            check_finite({"values": run_value[todo]}, "curriculum")
+
+    d = np.where(mask[:, :, None], dist, np.inf)
+    closest = d.argmin(axis=1)  # (N, K)
+    lower = init_cost + np.take_along_axis(d, closest[:, None, :], axis=1)[:, 0]  # the cost if V were 0
+    live = np.ones(lower.shape, dtype=bool)  # pairs (i, j) that can enter the matching
+
+    def keep_the_cheapest(upper):
+        if needed is not None and needed < n:
+            live[:] &= lower <= np.partition(np.where(live, upper, np.inf), needed - 1, axis=0)[needed - 1]
+
+    keep_the_cheapest(lower - value_scale * v_min)
+    at_closest = np.zeros(mask.shape, dtype=bool)
+    at_closest[np.nonzero(live)[0], closest[live]] = True
+    value(at_closest)
+    known = done[run] & mask
+    term = np.where(known[:, :, None], d - value_scale * run_value[run][:, :, None], np.inf)
+    bound = term.min(axis=1)  # (N, K): min_t of the cost term is at most this
+    keep_the_cheapest(init_cost + bound)
+    value(mask & ~known & ((d <= bound[:, None, :]) & live[:, None, :]).any(axis=2))
+    return np.where(mask & done[run], run_value[run], v_min), int(done.sum())
+
+
 def match_curriculum(
     task, states, mask, value_fn, target_inits, target_goals, c, value_scale, v_min, method="mcmf", exhaustive=False
 ):
     """Eq. (hgg): the K pool states, one per target, that minimise the total cost of Eq. (hgg_cost)
     under Eq. (with_constraint) (each trajectory supplies at most one state).  The cost reads V at
     every pool state (``values_at_every_state``, ``exhaustive=True``); by default it goes through
-    ``pool_values`` (speed machinery), which values only the states that can enter the matching: the
+    ``pool_values`` (faster: exact reductions), which values only the states that can enter the matching: the
     same total cost, and the same chosen states when the optimum is unique.  With fewer distinct
     trajectories than targets the pool is repeated, only as often as needed (ceil(K / N) copies).
     Returns the chosen trajectory and t* per target, the total cost, and the share of states valued."""
@@ -616,6 +716,29 @@ def draw_goal(task, goals, mode, obs, goal_draws, task_goal):
     return task_goal() if mode == "forward" else goal
 
 
+def q_values_for_many_actions(critic, x, actions):
+    """Q for M actions per state, actions (M, B, A) -> (2, M, B), float32: what make_value_fn
+    averages.  A FusedCritic runs its trunk and the state part of its first layer once per state,
+    not once per action (the curriculum's value pass evaluates 10 actions for each of ~50k pool
+    states), under bf16 autocast when its forward runs in bf16; any other critic runs its forward
+    once on all M x B (state, action) pairs."""
+    m, b, a = actions.shape
+    if not isinstance(critic, FusedCritic):
+        return critic(x.expand(m, *x.shape).reshape(m * b, -1), actions.reshape(m * b, a)).view(-1, m, b)
+    with torch.autocast(x.device.type, torch.bfloat16, enabled=getattr(critic, "runs_in_bf16", False)):
+        first = critic.heads[0]
+        t = critic.trunk(x)  # (B, trunk)
+        n_t = t.shape[-1]
+        h_state = torch.baddbmm(first.bias, t.unsqueeze(0).expand(critic.num_q, *t.shape), first.weight[:, :n_t])
+        h_action = torch.bmm(actions.reshape(1, m * b, a).expand(critic.num_q, m * b, a), first.weight[:, n_t:])
+        h = F.relu(h_action.view(critic.num_q, m, b, -1) + h_state.unsqueeze(1)).view(critic.num_q, m * b, -1)
+        for i, layer in enumerate(critic.heads[1:]):
+            h = layer(h)
+            if i < len(critic.heads) - 2:
+                h = F.relu(h)
+    return h.view(critic.num_q, m, b).float()
+
+
 def make_value_fn(agent: SACAgent, task, num_samples, gamma, chunk=512):
     """V^{pi_f}(s_0, g) of Eq. (value_ftn) at g = phi_f(s_t): the mean over sampled a ~ pi_f of
     min(Q1, Q2), clipped to [-1/(1-gamma), 0] -- for all selected (i, t) at once, in large chunks."""
@@ -674,6 +797,43 @@ def evaluate(agent: SACAgent, eval_env, num_episodes, record=False):
 
 
 # ==== Algorithm 1: the non-episodic loop ==========================================================
+@dataclass
+class LoopState:
+    """What the loop of train() carries from one env step to the next: a checkpoint keeps it and a
+    resumed run gets it back."""
+
+    mode: str  # O of Algorithm 1: the agent of the attempt in progress, "forward" or "auxiliary"
+    obs: dict  # s, with the attempt's goal g
+    attempt: dict  # the transitions of the attempt in progress (TRANSITION's keys)
+    n_forward: int = 0  # finished forward attempts
+    eval_success: float = float("nan")  # the deployed policy's success at its last evaluation
+    last_eval_step: int = 0
+    deployed_policy_metric: float = 0.0  # D(A) of Eq. (arl), with J = success rate and J(pi*) = 1
+
+
+def evaluate_deployed(evaluation, loop: LoopState, step: int, run) -> None:
+    """Run ``evaluation`` (the deployed forward policy on the evaluation env: its metrics and the
+    frames of its first episode) at ``step`` and log it with D(A) of Eq. (arl): the policy deployed
+    during (last evaluation, step] is the one evaluated last, so that interval is charged 1 - its
+    success."""
+    metrics, frames = evaluation()
+    if step > loop.last_eval_step:
+        loop.deployed_policy_metric += (1.0 - loop.eval_success) * (step - loop.last_eval_step)
+    loop.last_eval_step, loop.eval_success = step, metrics["success_rate"]
+    run.evaluation(step, metrics | {"deployed_policy_metric": loop.deployed_policy_metric}, frames)
+
+
+def make_envs(args, env=None, eval_env=None):
+    """The training env (the oracle trains episodically on the evaluation task) and the evaluation
+    env, each unless given.  Rendering never changes the simulation, so a video changes no logged number."""
+    if env is None:
+        env = (envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env)(args.env_id, seed=args.seed)
+    if eval_env is None:
+        render_mode = "rgb_array" if args.capture_video else None
+        eval_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 10_000, render_mode=render_mode)
+    return env, eval_env
+
+
 def train(args: Args, env=None, eval_env=None):
     task = envs_reset_free.get_task(args.env_id)
     total_timesteps = args.total_timesteps or task.total_timesteps
@@ -683,13 +843,7 @@ def train(args: Args, env=None, eval_env=None):
     torch.backends.cudnn.deterministic = args.torch_deterministic
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     rng = np.random.default_rng(args.seed)
-
-    # ---- envs: the oracle trains episodically on the evaluation task ---------------------------
-    if env is None:
-        env = (envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env)(args.env_id, seed=args.seed)
-    if eval_env is None:  # rendering never changes the simulation, so a video changes no logged number
-        render_mode = "rgb_array" if args.capture_video else None
-        eval_env = envs_reset_free.make_eval_env(args.env_id, seed=args.seed + 10_000, render_mode=render_mode)
+    env, eval_env = make_envs(args, env, eval_env)
 
     # ---- Algorithm 1, line 1 (input): the two agents, each with its own HER buffer -------------
     modes = ("forward", "auxiliary") if (args.auxiliary and not args.oracle) else ("forward",)
@@ -709,50 +863,33 @@ def train(args: Args, env=None, eval_env=None):
     pool = TrajectoryPool(args.curriculum_pool_size, task)
     value_fn = make_value_fn(agents["forward"], task, args.curriculum_value_samples, args.gamma)
 
-    # The oracle trains episodically on the evaluation task itself, so its attempts are the
-    # evaluation episodes (eval horizon); reset-free attempts last the task's attempt length.
-    attempt_length = task.eval_horizon if args.oracle else task.attempt_length
+    attempt_length = task.eval_horizon if args.oracle else task.attempt_length  # the oracle's are eval episodes
+    evaluation = partial(evaluate, agents["forward"], eval_env, args.num_eval_episodes, args.capture_video)
 
-    # ---- state of the loop ------------------------------------------------------------------
-    deployed_policy_metric = 0.0  # Eq. (arl) with J = success rate, J(pi*) = 1
-    last_eval_step, eval_success = 0, float("nan")
-    n_forward = 0  # finished forward attempts
     # Algorithm 1, line 2: s ~ rho_0 by env.reset(), once; O = {f}.  Line 4 for the first attempt:
     # its curriculum goal.
-    obs, _ = env.reset(seed=args.seed)
-    mode = "forward"
+    loop = LoopState(mode="forward", obs=env.reset(seed=args.seed)[0], attempt={k: [] for k in TRANSITION})
     if not args.oracle:
-        obs = env.set_goal(draw_goal(task, goal_source, mode, obs, args.goal_draws, task_goal), mode)
-    attempt = {k: [] for k in TRANSITION}  # the transitions of the attempt in progress
+        loop.obs = env.set_goal(
+            draw_goal(task, goal_source, "forward", loop.obs, args.goal_draws, task_goal), "forward"
+        )
 
-    # ---- bookkeeping (skip on a first read): logs, checkpoints, signals; a resumed run goes on
-    # exactly where its checkpoint left off
+    # ---- bookkeeping (skip on a first read): logs, checkpoints, signals.  A resumed run restores
+    # everything handed to run.start, loop included, and goes on exactly where its checkpoint left off.
     with run_bookkeeping.Run(args, total_timesteps, EVAL_COLUMNS, env, eval_env, task.phi_f_of(init_obs)) as run:
-
-        def loop_state():  # what a checkpoint keeps of the variables above
-            return mode, obs, n_forward, attempt, eval_success, deployed_policy_metric, last_eval_step
-
-        saved = run.start(loop_state, agents=agents, buffers=buffers, pool=pool, goal_source=goal_source, rng=rng)
-        if saved:
-            mode, obs, n_forward, attempt, eval_success, deployed_policy_metric, last_eval_step = saved
+        start = run.start(loop, agents=agents, buffers=buffers, pool=pool, goal_source=goal_source, rng=rng)
 
         # Algorithm 1, lines 3 and 5 in one loop over env steps: an attempt (line 5's inner loop)
         # ends at its goal or its length, then lines 12-17 run and the next attempt starts.  Two
         # departures from the paper's order: the update (line 9) runs before env.step, on the
         # transitions stored so far, and transitions enter the buffer (line 8) when their attempt
         # ends, so that HER can relabel them with the attempt's later states.
-        for global_step in run.steps():  # up to total_timesteps, included: the last pass only evaluates
-            if global_step % args.eval_frequency == 0 or global_step == total_timesteps:
-                # ---- evaluation of the deployed (forward) policy --------------------------------
-                metrics, frames = evaluate(agents["forward"], eval_env, args.num_eval_episodes, args.capture_video)
-                # Eq. (arl): the policy deployed during (last_eval_step, global_step] is the one
-                # evaluated at last_eval_step, so that interval is charged 1 - its success.
-                if global_step > last_eval_step:
-                    deployed_policy_metric += (1.0 - eval_success) * (global_step - last_eval_step)
-                last_eval_step, eval_success = global_step, metrics["success_rate"]
-                run.evaluation(global_step, metrics | {"deployed_policy_metric": deployed_policy_metric}, frames)
-            if global_step == total_timesteps:
+        for global_step in range(start, total_timesteps):
+            if run.between_steps(global_step):  # the progress line, checkpoints; a stop signal ends the loop
                 break
+            if global_step % args.eval_frequency == 0:
+                evaluate_deployed(evaluation, loop, global_step, run)
+            mode, obs = loop.mode, loop.obs
             agent, buffer = agents[mode], buffers[mode]
 
             # ---- line 6: act; line 9: update only the acting agent (one gradient step per env step)
@@ -761,98 +898,65 @@ def train(args: Args, env=None, eval_env=None):
             else:
                 action = agent.act(agent_input(obs), deterministic=False)
             if global_step >= args.learning_starts and len(buffer) > 0:
-                run.record_losses(mode, agent.update(buffer.sample(args.batch_size), global_step))
+                losses = agent.update(buffer.sample(args.batch_size), global_step)
+                run.record_losses(mode, losses)
 
             next_obs, reward, terminated, truncated, info = env.step(action)  # line 7: s', r
             transition = (obs["observation"], obs["achieved_goal"], obs["desired_goal"], action)  # s, phi(s), g, a
             transition += (next_obs["observation"], next_obs["achieved_goal"])  # s', phi(s')
             for key, value in zip(TRANSITION, transition):
-                attempt[key].append(value)
-            obs = next_obs  # line 10: s <- s'
+                loop.attempt[key].append(value)
+            loop.obs = next_obs  # line 10: s <- s'
 
             # ---- attempt boundary: success or attempt length (the env never ends one itself) ---
-            succeeded = bool(info["is_success"])
+            succeeded, attempt, n = bool(info["is_success"]), loop.attempt, len(loop.attempt["action"])
             hard_reset = truncated and not args.oracle
-            if succeeded or len(attempt["action"]) >= attempt_length or truncated or terminated:
+            if succeeded or n >= attempt_length or truncated or terminated:
                 buffer.add_attempt(**attempt)  # line 8, for the whole attempt
-                run.attempt(
-                    global_step + 1, mode, succeeded, len(attempt["action"]), attempt["obs"][0], obs["observation"]
-                )
+                run.attempt(global_step + 1, mode, succeeded, n, attempt["obs"][0], next_obs["observation"])
                 if mode == "forward":
-                    n_forward += 1
+                    loop.n_forward += 1
                     if args.curriculum and not args.oracle:  # the pool is read only by curriculum updates
                         pool.add(np.concatenate([attempt["obs"][:1], attempt["next_obs"]]))  # s_0 ... s_T
 
                 if args.oracle or hard_reset:
                     # a true reset: the oracle before every attempt; reset-free runs only at the
                     # env's hard-reset horizon (EARL's occasional resets), which skips the switch
-                    obs, _ = env.reset()
-                    mode = "forward"
+                    loop.obs, loop.mode = env.reset()[0], "forward"
                     if hard_reset and args.task_goals == "eval":  # reset() commanded a training goal
-                        obs = env.set_goal(task_goal(), mode)
+                        loop.obs = env.set_goal(task_goal(), loop.mode)
                 else:
                     # Algorithm 1, lines 12-14: update T-hat by solving Eq. (hgg) once every N forward attempts
-                    if args.curriculum and mode == "forward" and n_forward % args.curriculum_update_frequency == 0:
+                    if args.curriculum and mode == "forward" and loop.n_forward % args.curriculum_update_frequency == 0:
                         curriculum_stats = goal_source.update(pool, value_fn)
                         run.curriculum(global_step, curriculum_stats, goal_source)
                     # Algorithm 1, lines 15-17: the switching rule; then line 4: the next curriculum goal
-                    mode = next_mode(mode, succeeded, "auxiliary" in agents, args.always_auxiliary)
-                    goal = draw_goal(task, goal_source, mode, obs, args.goal_draws, task_goal)
-                    obs = env.set_goal(goal, mode)
-                attempt = {k: [] for k in TRANSITION}
+                    loop.mode = next_mode(mode, succeeded, "auxiliary" in agents, args.always_auxiliary)
+                    goal = draw_goal(task, goal_source, loop.mode, loop.obs, args.goal_draws, task_goal)
+                    loop.obs = env.set_goal(goal, loop.mode)
+                loop.attempt = {k: [] for k in TRANSITION}
+
+        if run.finish():  # the budget reached: the last checkpoint, then the final evaluation
+            evaluate_deployed(evaluation, loop, total_timesteps, run)
     return run.result()
 
 
-# ==== Speed machinery (skip on a first read): the fused twin Q, bf16 autocast, the pruned value pass ====
-# Each piece is a default (or --bf16) because it is faster, and computes what the plain form above does
-# (the tests compare them).  ---- The twin Q as one fused ensemble (--fused-critic): on a 2-core CPU at the
-# paper's sizes (benchmarks/bench_fused_critic.py), an update with both Q heads as one batched matmul per
-# layer is 3-8 % faster in fp32 and 23-25 % faster under --bf16 than with the plain Critic's two heads.
-class EnsembleLinear(nn.Module):
-    """E independent linear layers applied in one batched matmul: (E, B, in) -> (E, B, out)."""
+# ==== Forms that run only under a flag (skip on a first read): the textbook twin Q, bf16 autocast ====
+# Each computes what the code above does (the tests compare them); --no-fused-critic and --bf16 pick them.
+class Critic(nn.Module):
+    """FusedCritic's function written as two separate MLP heads (--no-fused-critic): the shared
+    trunk, then Q1, Q2, each an MLP on [trunk(x), a].  forward returns (Q1, Q2) stacked, shape (2, B)."""
 
-    def __init__(self, ensemble_size, in_dim, out_dim):
+    def __init__(self, in_dim, act_dim, trunk_dim, hidden_dim, depth):
         super().__init__()
-        self.weight = nn.Parameter(torch.empty(ensemble_size, in_dim, out_dim))
-        self.bias = nn.Parameter(torch.zeros(ensemble_size, 1, out_dim))
-
-    def forward(self, x):
-        return torch.baddbmm(self.bias, x, self.weight)
-
-
-class FusedCritic(nn.Module):
-    """Critic's function: the shared trunk, then Q1, Q2, each an MLP on [trunk(x), a], run side
-    by side as one ensemble, one batched matmul per layer.  Head e's layer l is
-    ``heads[l].weight[e]`` (an nn.Linear weight transposed) and ``heads[l].bias[e]``; forward
-    returns (Q1, Q2) stacked, shape (num_q, B)."""
-
-    def __init__(self, in_dim, act_dim, trunk_dim, hidden_dim, depth, num_q=2):
-        super().__init__()
-        self.num_q = num_q
         self.trunk = nn.Sequential(nn.Linear(in_dim, trunk_dim), nn.LayerNorm(trunk_dim), nn.Tanh())
-        dims = [trunk_dim + act_dim] + [hidden_dim] * depth + [1]
-        self.heads = nn.ModuleList(EnsembleLinear(num_q, a, b) for a, b in zip(dims[:-1], dims[1:]))
-        self.apply(self.init_weights)
-
-    @staticmethod
-    def init_weights(module):
-        """orthogonal_init, and an EnsembleLinear member by member."""
-        if isinstance(module, EnsembleLinear):
-            with torch.no_grad():
-                for w in module.weight:  # a member is (in, out): an nn.Linear weight transposed
-                    w.copy_(nn.init.orthogonal_(torch.empty(w.shape[1], w.shape[0])).T)
-                module.bias.zero_()
-        else:
-            orthogonal_init(module)
+        self.q1 = mlp(trunk_dim + act_dim, hidden_dim, depth, 1)
+        self.q2 = mlp(trunk_dim + act_dim, hidden_dim, depth, 1)
+        self.apply(orthogonal_init)
 
     def forward(self, x, action):
         h = torch.cat([self.trunk(x), action], dim=-1)
-        h = h.unsqueeze(0).expand(self.num_q, *h.shape)
-        for i, layer in enumerate(self.heads):
-            h = layer(h)
-            if i < len(self.heads) - 1:
-                h = F.relu(h)
-        return h.squeeze(-1)
+        return torch.stack([self.q1(h).squeeze(-1), self.q2(h).squeeze(-1)])
 
 
 # ---- --bf16: the networks' forwards under bfloat16 autocast -----------------------------------
@@ -871,93 +975,6 @@ def forward_in_bf16(net, *inputs):
     with torch.autocast(device_type=next(net.parameters()).device.type, dtype=torch.bfloat16):
         out = type(net).forward(net, *inputs)
     return out.float() if isinstance(out, torch.Tensor) else tuple(o.float() for o in out)
-
-
-# ---- the curriculum's value pass: many actions per state, and only the states that matter ------
-def q_values_for_many_actions(critic, x, actions):
-    """Q for M actions per state, actions (M, B, A) -> (2, M, B), float32: what make_value_fn
-    averages.  A FusedCritic runs its trunk and the state part of its first layer once per state,
-    not once per action (the curriculum's value pass evaluates 10 actions for each of ~50k pool
-    states), under bf16 autocast when its forward runs in bf16; any other critic runs its forward
-    once on all M x B (state, action) pairs."""
-    m, b, a = actions.shape
-    if not isinstance(critic, FusedCritic):
-        return critic(x.expand(m, *x.shape).reshape(m * b, -1), actions.reshape(m * b, a)).view(-1, m, b)
-    with torch.autocast(x.device.type, torch.bfloat16, enabled=getattr(critic, "runs_in_bf16", False)):
-        first = critic.heads[0]
-        t = critic.trunk(x)  # (B, trunk)
-        n_t = t.shape[-1]
-        h_state = torch.baddbmm(first.bias, t.unsqueeze(0).expand(critic.num_q, *t.shape), first.weight[:, :n_t])
-        h_action = torch.bmm(actions.reshape(1, m * b, a).expand(critic.num_q, m * b, a), first.weight[:, n_t:])
-        h = F.relu(h_action.view(critic.num_q, m, b, -1) + h_state.unsqueeze(1)).view(critic.num_q, m * b, -1)
-        for i, layer in enumerate(critic.heads[1:]):
-            h = layer(h)
-            if i < len(critic.heads) - 2:
-                h = F.relu(h)
-    return h.view(critic.num_q, m, b).float()
-
-
-def pool_values(task, states, mask, value_fn, dist, init_cost, value_scale, v_min, needed=None):
-    """match_curriculum's default value pass: V^{pi_f}(s_0^i, phi_f(s_t^i)) wherever it can change
-    the matching of Eq. (hgg), ``v_min`` elsewhere (``values_at_every_state``, the reference, values
-    everywhere).  ``init_cost`` (N, K) is Eq. (hgg_cost)'s weighted initial-state term; ``needed`` is
-    how many rows of each target's column the matching can use (K when every trajectory is one row;
-    None: all).  The value term -value_scale * V lies in [0, B], B = -value_scale * v_min, so w_ij
-    lies in [lower_ij, lower_ij + B], lower_ij = init_cost_ij + min_t d_tj.  Three exact reductions:
-
-    * V depends on t only through phi_f(s_t) (``value_fn.goal_of(s_t)`` where it reads more of the
-      state): a run of states with the same goal (a block or door that did not move) is valued once.
-    * An optimal matching gives target j one of its ``needed`` cheapest rows (else moving j to a free
-      one would lower the total): a pair whose lower bound exceeds an upper bound on that needed-th
-      cheapest cost never enters it.  The bound starts at lower + B and tightens once each pair's
-      closest state is valued.
-    * In a pair that can enter it, a state whose distance exceeds the smallest cost term found so
-      far is never the argmin of min_t.
-
-    Skipped states get ``v_min``, which raises only costs that never enter the matching: the total
-    cost equals the full pass's, and so do the chosen (trajectory, t*) pairs when the optimum is
-    unique.  With sampled actions, a run of k equal goals gets one estimate of V where the full pass
-    drew k and kept the most optimistic (unbiased instead of biased upwards), so costs are not
-    identical in distribution.  Returns the values (N, T) and the number of states valued."""
-    n, t_max = mask.shape
-    goals = getattr(value_fn, "goal_of", task.phi_f_of)(states)  # what V reads of s_t (phi_f, or all of it)
-    new_goal = np.ones(mask.shape, dtype=bool)
-    new_goal[:, 1:] = np.any(goals[:, 1:] != goals[:, :-1], axis=-1)
-    new_goal &= mask
-    run = np.cumsum(new_goal.ravel()).reshape(mask.shape) - 1  # run of equal goals -> one id
-    run_value = np.zeros(int(new_goal.sum()))
-    done = np.zeros(len(run_value), dtype=bool)
-    heads = np.flatnonzero(new_goal.ravel())  # the first state of every run, row-major
-
-    def value(selected):
-        todo = np.unique(run[selected])
-        todo = todo[~done[todo]]
-        if len(todo):
-            first = np.zeros(n * t_max, dtype=bool)
-            first[heads[todo]] = True
-            run_value[todo] = value_fn(states[:, 0], states, first.reshape(mask.shape))  # one batched pass
-            done[todo] = True
-            check_finite({"values": run_value[todo]}, "curriculum")
-
-    d = np.where(mask[:, :, None], dist, np.inf)
-    closest = d.argmin(axis=1)  # (N, K)
-    lower = init_cost + np.take_along_axis(d, closest[:, None, :], axis=1)[:, 0]  # the cost if V were 0
-    live = np.ones(lower.shape, dtype=bool)  # pairs (i, j) that can enter the matching
-
-    def keep_the_cheapest(upper):
-        if needed is not None and needed < n:
-            live[:] &= lower <= np.partition(np.where(live, upper, np.inf), needed - 1, axis=0)[needed - 1]
-
-    keep_the_cheapest(lower - value_scale * v_min)
-    at_closest = np.zeros(mask.shape, dtype=bool)
-    at_closest[np.nonzero(live)[0], closest[live]] = True
-    value(at_closest)
-    known = done[run] & mask
-    term = np.where(known[:, :, None], d - value_scale * run_value[run][:, :, None], np.inf)
-    bound = term.min(axis=1)  # (N, K): min_t of the cost term is at most this
-    keep_the_cheapest(init_cost + bound)
-    value(mask & ~known & ((d <= bound[:, None, :]) & live[:, None, :]).any(axis=2))
-    return np.where(mask & done[run], run_value[run], v_min), int(done.sum())
 
 
 # ==== Flag checks (bookkeeping: skip on a first read); the checks both scripts share are in run_bookkeeping.py ====
@@ -995,7 +1012,18 @@ def evaluate_trained(args: Args) -> dict:
 
 
 def main(argv=None):
-    return run_bookkeeping.main(Args, train, check_args, argv, evaluate_trained)
+    """Parse the flags and refuse bad ones (one line each, exit 2); then train, or with --evaluate
+    evaluate a trained run.  A run stopped by a signal exits with 128 + the signal's number."""
+    args = run_bookkeeping.parse_args(Args, argv)
+    with run_bookkeeping.one_line_errors():
+        if args.evaluate is not None:
+            run_bookkeeping.refuse(run_bookkeeping.check_evaluate_args(args))
+            return evaluate_trained(args)
+        run_bookkeeping.refuse(check_args(args))
+        result = train(args)
+    if result["stopped_by"]:
+        sys.exit(128 + result["stopped_by"])
+    return result
 
 
 if __name__ == "__main__":

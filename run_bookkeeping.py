@@ -1,21 +1,22 @@
 """Run bookkeeping that both training scripts share: what a long run needs and the algorithm
 does not -- the run directory and its lock, tensorboard and the csv logs, the progress line,
 checkpoints (written atomically, checked by a digest, with a fallback), exact resume, signals,
-run names, flag checks and the command-line entry point.
+run names, and the flag checks and one-line errors of the scripts' entry points.
 
 Nothing here is an equation of the paper or a hyperparameter: the scripts hold all of those, so
 every line of the algorithm stays readable in one file.  This module never imports a training
-script; what it needs from one (its Args, its train(), its replay buffer's size per
-transition) is handed to it.
+script and never calls one back: it offers services, and each script's train() and main() use
+them.  A script's train() drives a ``Run``::
 
-A script's train() drives a ``Run``::
-
-    run = Run(args, total_timesteps, eval_columns)      # directory, lock, signals
-    saved = run.start(agents=..., buffers=..., env=..., loop=lambda: {...})  # resume if possible
-    with run:                                             # closes logs, saves the model
-        for global_step in run.steps():                   # checkpoints and progress lines
+    with Run(args, total_timesteps, eval_columns, env, eval_env, rho0_goals) as run:  # directory, lock, signals
+        start = run.start(loop, agents=agents, buffers=buffers, ...)  # restores all of them on a resume
+        for global_step in range(start, total_timesteps):
+            if run.between_steps(global_step):  # the progress line and checkpoints; True after a stop signal
+                break
             ...
             run.record_losses(mode, losses); run.attempt(...); run.evaluation(...)
+        if run.finish():  # the last checkpoint
+            ...  # the final evaluation
     return run.result()
 """
 
@@ -24,6 +25,7 @@ import contextlib
 import fcntl
 import glob
 import hashlib
+import importlib.util
 import json
 import math
 import os
@@ -44,8 +46,9 @@ import envs_reset_free
 RUNS = "runs"  # every run lives in runs/<run name>/ under the working directory
 # What a checkpoint holds changes with the scripts; run_config.json records the layout a run's
 # checkpoints have, so a run checkpointed by another layout is refused up front, not half-loaded.
-# Format 5: attempts.csv gained the start/end columns (an older run's rows would not fit its header).
-CHECKPOINT_FORMAT = 5
+# Format 5: attempts.csv gained the start/end columns (an older run's rows would not fit its header);
+# 6: the loop's state is kept by field name.
+CHECKPOINT_FORMAT = 6
 
 
 @dataclass
@@ -140,20 +143,19 @@ class Run:
             raise RunError(f"cannot create the run directory {self.dir}: {err.strerror or err}") from err
         self.lock = RunLock(self.dir)
         self.stop = StopSignals()
-        self.parts, self.loop_state, self.log = {"env": env, "eval_env": eval_env}, None, None
+        self.parts, self.loop, self.log = {"env": env, "eval_env": eval_env}, None, None
         self.resume_step, self.last_checkpoint, self.last_checkpoint_step, self.losses = 0, None, None, {}
-        self.step, self.diverged, self.started = 0, None, False
+        self.step, self.diverged, self.started, self.stopped_at, self.last_print = 0, None, False, None, 0.0
         self.on_cuda = bool(args.cuda) and torch.cuda.is_available()
 
     # ---- start: resume from the newest checkpoint that verifies, else begin -----------------
-    def start(self, loop_state: Callable[[], tuple], **parts) -> Optional[tuple]:
-        """Hand over the rest of what a checkpoint holds, once: ``parts`` are objects with
-        state()/load_state() (or get_state()/set_state(), or numpy Generators), or dicts of
-        them; ``loop_state()`` returns the loop's own variables.  If the run has a checkpoint,
-        every part (the envs included) is restored in place and the loop variables it saved are
-        returned, in ``loop_state``'s order; otherwise None.  The csv logs are rewritten only
-        after a restore succeeded."""
-        self.parts, self.loop_state = parts | self.parts, loop_state
+    def start(self, loop, **parts) -> int:
+        """Hand over what a checkpoint holds, once: ``loop`` is the loop's own state (a dataclass),
+        ``parts`` are objects with state()/load_state() (or get_state()/set_state(), or numpy
+        Generators), or dicts of them.  If the run has a checkpoint, every part (the envs included)
+        and every field of ``loop`` is restored in place.  Returns the step the loop goes on from
+        (0 for a new run).  The csv logs are rewritten only after a restore succeeded."""
+        self.parts, self.loop = parts | self.parts, loop
         saved, path = None, None
         if list_checkpoints(self.dir) and self.args.run_name:  # checked again under the lock: nobody changed it since
             errors = check_resume(self.args, check_lock=False)
@@ -193,8 +195,10 @@ class Run:
         if saved is not None:
             self.log.load_state(saved["run"]["log"])
         self._banner(path if saved is not None else None)
-        self.started = True
-        return saved["loop"] if saved is not None else None
+        self.started, self.last_print = True, time.time()
+        for name, value in (saved["loop"] if saved is not None else {}).items():
+            setattr(loop, name, value)
+        return self.resume_step
 
     def _restore(self, ckpt: dict) -> dict:
         for name, part in self.parts.items():
@@ -223,32 +227,35 @@ class Run:
             print(BF16_WITHOUT_HARDWARE, flush=True)
 
     # ---- the loop ---------------------------------------------------------------------------
-    def steps(self):
-        """The global steps from the resume step to the budget, both included (the last one
-        only evaluates).  Between two steps: the progress line (every --log-frequency steps,
-        and at least every 30 s on the terminal), then a checkpoint where one is due (every
-        --checkpoint-frequency steps, at the end, and on a stop signal, after which no step
-        follows)."""
-        args, last_print = self.args, time.time()
-        for step in range(self.resume_step, self.total_timesteps + 1):
-            if step % args.log_frequency == 0 and (step > 0 or self.resume_step):
-                self.log.progress(step, self.losses)  # also at the resume step: the purged point comes back
-                last_print = time.time()
-            elif time.time() - last_print > PROGRESS_SECONDS:
-                self.log.progress(step, self.losses, terminal_only=True)
-                last_print = time.time()
-            due = step > self.resume_step and step % max(args.checkpoint_frequency, 1) == 0
-            final = step == self.total_timesteps
-            if (
-                args.checkpoint_frequency
-                and (due or final or self.stop.received is not None)
-                and self.last_checkpoint_step != step
-            ):
-                self.save_checkpoint(step)
-            self.step = step
-            if self.stop.received is not None:
-                return
-            yield step
+    def between_steps(self, step: int) -> bool:
+        """What runs before step ``step`` of the loop: the progress line (every --log-frequency
+        steps, and at least every 30 s on the terminal), then a checkpoint where one is due (every
+        --checkpoint-frequency steps, and on a stop signal).  True once a stop signal came: the
+        loop ends there, and the same command resumes from that checkpoint."""
+        args = self.args
+        if step % args.log_frequency == 0 and (step > 0 or self.resume_step):
+            self.log.progress(step, self.losses)  # also at the resume step: the purged point comes back
+            self.last_print = time.time()
+        elif time.time() - self.last_print > PROGRESS_SECONDS:
+            self.log.progress(step, self.losses, terminal_only=True)
+            self.last_print = time.time()
+        due = step > self.resume_step and step % max(args.checkpoint_frequency, 1) == 0
+        final = step == self.total_timesteps
+        if (
+            args.checkpoint_frequency
+            and (due or final or self.stop.received is not None)
+            and self.last_checkpoint_step != step
+        ):
+            self.save_checkpoint(step)
+        self.step = step
+        if self.stop.received is not None:
+            self.stopped_at = step
+        return self.stopped_at is not None
+
+    def finish(self) -> bool:
+        """The budget is reached: its progress line and the last checkpoint.  False when a stop
+        signal ended the loop before (then there is no final evaluation)."""
+        return self.stopped_at is None and not self.between_steps(self.total_timesteps)
 
     def record_losses(self, mode: str, losses: dict) -> None:
         check_finite(losses, f"{mode} agent's")
@@ -284,7 +291,7 @@ class Run:
             "step": step,
             "args": asdict(self.args),
             "parts": to_plain(state_of(self.parts)),
-            "loop": to_plain(self.loop_state()),
+            "loop": to_plain({f.name: getattr(self.loop, f.name) for f in fields(self.loop)}),
             "run": {"losses": self.losses, "log": to_plain(self.log.state())},
             "rng": {
                 "python": to_plain(random.getstate()),
@@ -324,7 +331,7 @@ class Run:
             for close in closing:
                 try:
                     close()
-                except Exception:  # noqa: BLE001 -- e.g. a full disk while flushing: the first error is the one to report
+                except Exception:  # noqa: BLE001 -- e.g. a full disk while flushing: the first error is reported
                     pass
         finally:
             self.lock.release()
@@ -501,6 +508,8 @@ class RunLog:
         interval = step // max(self.args.eval_frequency, 1)
         if interval != self.picture_interval:  # a picture costs ~0.2 s: one per evaluation interval
             self.picture_interval = interval
+            from benchmarks.figures import curriculum_picture  # matplotlib: only where a run draws
+
             picture = curriculum_picture(curriculum.task, curriculum, step=step)
             self.writer.add_image("curriculum/goals", picture, step, dataformats="HWC")
         if self.curriculum_file is None:
@@ -591,15 +600,6 @@ def write_atomic(path: str, text: str) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(path + ".tmp", path)
-
-
-def main_until_ctrl_c(main: Callable) -> None:
-    """Run a benchmark's main(): Ctrl-C ends it with one line and exit code 130, not a traceback."""
-    try:
-        main()
-    except KeyboardInterrupt:
-        print("interrupted by signal 2 (Ctrl-C): stopped", file=sys.stderr)
-        sys.exit(130)
 
 
 # On a CPU without bf16 matmul instructions torch emulates bfloat16, and --bf16 costs instead of
@@ -804,11 +804,8 @@ def latest_checkpoint(run_dir: str) -> Optional[str]:
 
 
 def file_digest(path: str) -> str:
-    h = hashlib.sha256()
     with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 22), b""):
-            h.update(block)
-    return h.hexdigest()
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def verify_checkpoint(path: str) -> Optional[str]:
@@ -978,6 +975,7 @@ def check_resume(args, check_lock=True) -> list:
 # =============================================================================================
 # integer flags that may be zero; every other integer flag must be positive
 MAY_BE_ZERO = {"seed", "checkpoint_frequency", "random_steps", "learning_starts", "her_future_k", "goal_draws"}
+DEFAULT_UPPER_BOUND = 2**62  # of an integer flag without a bound of its own in UPPER_BOUNDS
 UPPER_BOUNDS = {
     "num_eval_episodes": 100_000,
     "critic_hidden_depth": 64,
@@ -1064,7 +1062,11 @@ def parse_step_counts(argv: list, args_class) -> list:
 def check_args(args, bytes_per_transition: Callable) -> list:
     """The flag checks both scripts share, one message each: finite numbers, positive sizes with
     sane upper bounds, plain names, a resumable run directory, memory, and the variant flags."""
-    errors = []
+    try:
+        envs_reset_free.get_task(args.env_id)
+    except ValueError as err:
+        return [str(err)]
+    errors = [] if not args.track or importlib.util.find_spec("wandb") else ["--track needs wandb: pip install wandb"]
     for f in fields(args):
         value = getattr(args, f.name)
         flag = f"--{f.name.replace('_', '-')}"
@@ -1073,8 +1075,8 @@ def check_args(args, bytes_per_transition: Callable) -> list:
         if isinstance(value, int) and not isinstance(value, bool) and f.name not in ("total_timesteps", "seed"):
             if value < 0 or (value == 0 and f.name not in MAY_BE_ZERO):
                 errors.append(f"{flag} must be {'>= 0' if f.name in MAY_BE_ZERO else 'positive'}, got {value}")
-            elif value > UPPER_BOUNDS.get(f.name, 2**62):
-                errors.append(f"{flag} {value} is above its limit {UPPER_BOUNDS[f.name]}")
+            elif value > UPPER_BOUNDS.get(f.name, DEFAULT_UPPER_BOUND):
+                errors.append(f"{flag} {value} is above its limit {UPPER_BOUNDS.get(f.name, DEFAULT_UPPER_BOUND)}")
     if not 0 <= args.seed < 2**32:
         errors.append(f"--seed must be in [0, 2**32 - 1] (numpy's seed range), got {args.seed}")
     for flag, name in (("--exp-name", args.exp_name), ("--run-name", args.run_name)):
@@ -1159,43 +1161,36 @@ def report_evaluation(trained: dict, metrics: dict, frames) -> dict:
     return dict(metrics, source=trained["source"], step=trained["step"])
 
 
-def main(args_class, train: Callable, check_script_args: Callable, argv=None, evaluate_trained=None):
-    """Parse the flags, refuse bad ones with one line each (exit 2), train (or evaluate, with
-    --evaluate), and exit with 3 on divergence, 1 on a run that cannot go on, 128 + the signal
-    number when a signal stopped it."""
+def parse_args(args_class, argv=None):
+    """The flags of ``args_class`` (tyro), where integer flags also take step counts such as 1e6."""
     import tyro
 
-    args = tyro.cli(args_class, args=parse_step_counts(sys.argv[1:] if argv is None else list(argv), args_class))
-    if getattr(args, "evaluate", None) is not None and evaluate_trained is not None:
-        if not 0 < args.num_eval_episodes <= UPPER_BOUNDS["num_eval_episodes"]:
-            print(
-                f"error: --num-eval-episodes must be in [1, {UPPER_BOUNDS['num_eval_episodes']}], "
-                f"got {args.num_eval_episodes}",
-                file=sys.stderr,
-            )
-            sys.exit(2)
-        try:
-            return evaluate_trained(args)
-        except RunError as err:
-            print(f"error: {err}", file=sys.stderr)
-            sys.exit(1)
-    try:
-        envs_reset_free.get_task(args.env_id)
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
-    errors = check_script_args(args)
-    if args.track:
-        try:
-            import wandb  # noqa: F401
-        except ImportError:
-            errors.append("--track needs wandb: pip install wandb")
+    return tyro.cli(args_class, args=parse_step_counts(sys.argv[1:] if argv is None else list(argv), args_class))
+
+
+def check_evaluate_args(args) -> list:
+    """The checks of --evaluate, which trains nothing and takes the trained run's own flags."""
+    if not 0 < args.num_eval_episodes <= UPPER_BOUNDS["num_eval_episodes"]:
+        return [
+            f"--num-eval-episodes must be in [1, {UPPER_BOUNDS['num_eval_episodes']}], got {args.num_eval_episodes}"
+        ]
+    return []
+
+
+def refuse(errors: list) -> None:
+    """Bad flags: one ``error:`` line each, then exit 2 (nothing when there is none)."""
+    for e in errors:
+        print(f"error: {e}", file=sys.stderr)
     if errors:
-        for e in errors:
-            print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
+
+
+@contextlib.contextmanager
+def one_line_errors():
+    """What a user can act on, as one ``error:`` line and an exit code instead of a traceback: 1 for
+    a run that cannot start or go on, 3 when it diverged, 130 when a second signal stopped it at once."""
     try:
-        run = train(args)
+        yield
     except Diverged as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(3)
@@ -1208,9 +1203,6 @@ def main(args_class, train: Callable, check_script_args: Callable, argv=None, ev
             file=sys.stderr,
         )
         sys.exit(130)
-    if run["stopped_by"]:
-        sys.exit(128 + run["stopped_by"])
-    return run
 
 
 # =============================================================================================
@@ -1218,15 +1210,6 @@ def main(args_class, train: Callable, check_script_args: Callable, argv=None, ev
 # =============================================================================================
 CURRICULUM_LOG = "curriculum.jsonl"  # one JSON record per curriculum update, in the run directory
 CURRICULUM_DIGITS = 5  # significant digits of the floats in curriculum.jsonl
-# what a curriculum picture shows of a record, in the order it is drawn (the goals over the targets)
-CURRICULUM_STYLE = {
-    "target_goals": dict(marker="*", color="tab:green", label=r"$\rho_{tar}$ (target goals)", size=3.0),
-    "target_auxiliary_goals": dict(
-        marker="+", color="black", label=r"$\phi_a(\rho_{0,tar})$ (target starts)", size=2.5
-    ),
-    "forward_goals": dict(marker="o", color="red", label="forward goals", size=1.0),
-    "auxiliary_goals": dict(marker="o", color="blue", label="auxiliary goals", size=1.0),
-}
 
 
 def curriculum_goals(curriculum) -> dict:
@@ -1308,97 +1291,3 @@ def prune_curriculum_log(path: str, keep_before: int) -> None:
         write_atomic(path, "\n".join(kept) + "\n")
     else:
         os.remove(path)
-
-
-def draw_curriculum(ax, panel, goals: dict, marker_size: float = 10.0, title: Optional[str] = None) -> list:
-    """One panel of the curriculum picture onto a matplotlib Axes: the panel's fixed window,
-    axis labels and geometry (an ``envs_reset_free.CurriculumPanel``), then ``goals`` -- a dict
-    with curriculum_goals' keys, arrays or a curriculum.jsonl record's lists -- in the panel's goal
-    dims.  Goals outside the window are counted in its corner.  Returns the legend's (handle,
-    label) pairs of what was drawn."""
-    for shape in panel.shapes:
-        pts = np.asarray(shape.points, dtype=np.float64).reshape(-1, 2)
-        style = dict(color=shape.colour, label=shape.label or None)
-        if shape.kind == "polygon" and shape.fill:
-            ax.fill(pts[:, 0], pts[:, 1], alpha=0.6, lw=0, zorder=0, **style)
-        elif shape.kind in ("polygon", "line"):
-            closed = np.concatenate([pts, pts[:1]]) if shape.kind == "polygon" else pts
-            ax.plot(closed[:, 0], closed[:, 1], ls=shape.linestyle, lw=1.0, zorder=1, **style)
-        elif shape.kind == "point":
-            ax.plot(pts[:, 0], pts[:, 1], ls="", marker="s", ms=3.5, zorder=1, **style)
-        else:
-            raise ValueError(f"unknown shape kind {shape.kind!r}")
-    (x0, x1), (y0, y1) = panel.xlim, panel.ylim
-    outside = 0
-    for key, style in CURRICULUM_STYLE.items():
-        dims = panel.forward_dims if key in ("forward_goals", "target_goals") else panel.auxiliary_dims
-        if dims is None or goals.get(key) is None:
-            continue
-        pts = np.asarray(goals[key], dtype=np.float64)[:, list(dims)]
-        ax.scatter(
-            pts[:, 0],
-            pts[:, 1],
-            s=marker_size * style["size"],
-            marker=style["marker"],
-            color=style["color"],
-            label=style["label"],
-            linewidths=0.8 if style["marker"] == "+" else 0.0,
-            alpha=0.85,
-            zorder=3 if key.startswith("target") else 4,
-        )
-        if key in ("forward_goals", "auxiliary_goals"):
-            outside += int(np.sum((pts[:, 0] < x0) | (pts[:, 0] > x1) | (pts[:, 1] < y0) | (pts[:, 1] > y1)))
-    ax.set_xlim(x0, x1)
-    ax.set_ylim(y0, y1)
-    ax.set_aspect("equal", adjustable="box")
-    ax.set_xlabel(panel.xlabel, fontsize=6, labelpad=1)
-    ax.set_ylabel(panel.ylabel, fontsize=6, labelpad=1)
-    ax.set_title(panel.title if title is None else title, fontsize=6, pad=2, y=1.0)  # y: no layout search
-    ax.locator_params(nbins=5)
-    ax.tick_params(labelsize=5, length=2, pad=1)
-    if outside:
-        ax.text(0.99, 0.01, f"{outside} goals outside", transform=ax.transAxes, ha="right", va="bottom", fontsize=5)
-    return list(zip(*ax.get_legend_handles_labels()))
-
-
-def curriculum_legend(fig, pairs: list, ncol: int, fontsize: float = 5.5):
-    """One legend for a figure of curriculum panels: each label once, at the bottom."""
-    unique = dict((label, handle) for handle, label in pairs)
-    return fig.legend(
-        list(unique.values()),
-        list(unique),
-        loc="lower center",
-        ncol=ncol,
-        fontsize=fontsize,
-        frameon=False,
-        handlelength=1.5,
-        columnspacing=1.0,
-        borderaxespad=0.2,
-    )
-
-
-def curriculum_picture(task, curriculum, size=320, step=None):
-    """The curriculum's goals over the task's geometry, one panel per ``task.curriculum_panels``
-    (each ``size`` pixels square, side by side), forward goals red, auxiliary goals blue, rho_tar
-    and phi_a(rho_0,tar) as targets, a legend, and the step in the title.  Every panel's window
-    is fixed by the task table, so pictures of one run compare at a glance.  HWC uint8, ``size``
-    pixels high.  Drawn with matplotlib's Agg canvas directly: pyplot's state is left alone."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    panels = task.curriculum_panels
-    if not panels:
-        raise ValueError(f"{task.env_id} has no curriculum panels in its task table")
-    dpi = 100
-    fig = Figure(figsize=(size * len(panels) / dpi, size / dpi), dpi=dpi)
-    canvas = FigureCanvasAgg(fig)
-    axes = fig.subplots(1, len(panels), squeeze=False)[0]
-    fig.subplots_adjust(left=0.1 / len(panels), right=1 - 0.03 / len(panels), bottom=0.2, top=0.88, wspace=0.25)
-    goals = curriculum_goals(curriculum)
-    pairs = []
-    for ax, panel in zip(axes, panels):
-        pairs += draw_curriculum(ax, panel, goals, marker_size=size / 32)
-    curriculum_legend(fig, pairs, ncol=3 * len(panels), fontsize=5 if len(panels) == 1 else 5.5)
-    fig.suptitle(task.env_id + ("" if step is None else f", step {int(step):,}"), fontsize=7, y=0.985)
-    canvas.draw()
-    return np.asarray(canvas.buffer_rgba())[..., :3].copy()

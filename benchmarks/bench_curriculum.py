@@ -22,7 +22,7 @@ import torch
 
 import envs_reset_free
 import ibc_sac_continuous
-import run_bookkeeping
+from benchmarks.bench_speed import main_until_ctrl_c
 
 
 def moving_pool(env_id, size, distinct, rng):
@@ -141,4 +141,4 @@ def main():
 
 
 if __name__ == "__main__":
-    run_bookkeeping.main_until_ctrl_c(main)
+    main_until_ctrl_c(main)

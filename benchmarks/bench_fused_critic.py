@@ -18,8 +18,7 @@ import torch
 
 import envs_reset_free
 import ibc_sac_continuous
-import run_bookkeeping
-from benchmarks.bench_speed import random_batch, updates_per_second
+from benchmarks.bench_speed import main_until_ctrl_c, random_batch, updates_per_second
 
 
 def make_agent(task, fused, bf16):
@@ -75,4 +74,4 @@ def main():
 
 
 if __name__ == "__main__":
-    run_bookkeeping.main_until_ctrl_c(main)
+    main_until_ctrl_c(main)

@@ -17,6 +17,8 @@ import subprocess
 import sys
 import time
 
+from benchmarks.bench_speed import main_until_ctrl_c
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -93,6 +95,4 @@ def main():
 
 
 if __name__ == "__main__":
-    import run_bookkeeping
-
-    run_bookkeeping.main_until_ctrl_c(main)  # Ctrl-C also reaches the runs, which checkpoint and stop
+    main_until_ctrl_c(main)  # Ctrl-C also reaches the runs, which checkpoint and stop

@@ -36,7 +36,6 @@ import torch.nn.functional as F
 import envs_reset_free
 import ibc_c_learning
 import ibc_sac_continuous
-import run_bookkeeping
 
 
 class TextbookSACAgent:
@@ -232,5 +231,14 @@ def main():
         print(f"bf16 speed-up: IBC x{sps['ibc-bf16'] / sps['ibc']:.2f}, naive x{sps['naive-bf16'] / sps['naive']:.2f}")
 
 
+def main_until_ctrl_c(main) -> None:
+    """Run a benchmark's main(): Ctrl-C ends it with one line and exit code 130, not a traceback."""
+    try:
+        main()
+    except KeyboardInterrupt:
+        print("interrupted by signal 2 (Ctrl-C): stopped", file=sys.stderr)
+        sys.exit(130)
+
+
 if __name__ == "__main__":
-    run_bookkeeping.main_until_ctrl_c(main)
+    main_until_ctrl_c(main)

@@ -12,7 +12,7 @@ from helpers import TINY_KW
 
 import envs_reset_free
 import run_bookkeeping
-from benchmarks import reproduce
+from benchmarks import figures, reproduce
 
 K = 12
 
@@ -120,13 +120,13 @@ def test_the_geometry_matches_the_envs():
 def test_the_picture_is_a_fixed_frame_that_moves_with_the_goals(env_id):
     task = envs_reset_free.get_task(env_id)
     a = fake_curriculum(task, seed=0)
-    img = run_bookkeeping.curriculum_picture(task, a, size=200, step=1000)
+    img = figures.curriculum_picture(task, a, size=200, step=1000)
     assert img.dtype == np.uint8 and img.shape == (200, 200 * len(task.curriculum_panels), 3)
     assert img.flags.c_contiguous
     b = fake_curriculum(task, seed=0)
     b.forward_goals = fake_curriculum(task, seed=1).forward_goals
-    assert np.array_equal(run_bookkeeping.curriculum_picture(task, a, size=200, step=1000), img)  # deterministic
-    assert not np.array_equal(run_bookkeeping.curriculum_picture(task, b, size=200, step=1000), img)
+    assert np.array_equal(figures.curriculum_picture(task, a, size=200, step=1000), img)  # deterministic
+    assert not np.array_equal(figures.curriculum_picture(task, b, size=200, step=1000), img)
     # the window is the table's, whatever the goals: even with one far outside it (counted in a corner)
     from matplotlib.figure import Figure
 
@@ -136,7 +136,7 @@ def test_the_picture_is_a_fixed_frame_that_moves_with_the_goals(env_id):
         fig = Figure()
         for panel in task.curriculum_panels:
             ax = fig.add_subplot()
-            run_bookkeeping.draw_curriculum(ax, panel, run_bookkeeping.curriculum_goals(curriculum))
+            figures.draw_curriculum(ax, panel, run_bookkeeping.curriculum_goals(curriculum))
             assert ax.get_xlim() == pytest.approx(panel.xlim) and ax.get_ylim() == pytest.approx(panel.ylim)
             corner = [t.get_text() for t in ax.texts]
             assert corner == (["1 goals outside"] if curriculum is far and panel.forward_dims else [])
@@ -146,10 +146,10 @@ def test_the_picture_leaves_pyplot_alone():
     import matplotlib
     import matplotlib.pyplot as plt
 
-    backend, figures = matplotlib.get_backend(), plt.get_fignums()
+    backend, open_figures = matplotlib.get_backend(), plt.get_fignums()
     task = envs_reset_free.get_task("PointUMaze")
-    run_bookkeeping.curriculum_picture(task, fake_curriculum(task))
-    assert matplotlib.get_backend() == backend and plt.get_fignums() == figures
+    figures.curriculum_picture(task, fake_curriculum(task))
+    assert matplotlib.get_backend() == backend and plt.get_fignums() == open_figures
 
 
 def test_a_record_holds_the_goals_the_distances_and_the_stats_rounded():

@@ -20,7 +20,7 @@ import pytest
 from helpers import ROOT
 
 import envs_reset_free
-from benchmarks import reproduce
+from benchmarks import figures, logs, reproduce
 
 TINY = (
     "--critic-hidden-dim 32 --actor-hidden-dim 32 --batch-size 32 --curriculum-pool-size 20 "
@@ -226,7 +226,7 @@ def test_torn_and_foreign_eval_rows_are_reported_and_skipped(tmp_path, capsys):
     # a foreign row, a row with a column missing, and the torn last row of a killed run (no newline)
     path.write_text("step,wall_seconds,success_rate\n0,0.1,0.25\n75,0.2,0.5\nfoo,bar,baz\n120,0.3\n150,0.4,1")
     capsys.readouterr()
-    assert reproduce.read_eval_csv(str(path))["step"].tolist() == [0, 75]
+    assert logs.read_eval_csv(str(path))["step"].tolist() == [0, 75]
     assert not reproduce.is_finished(run, str(tmp_path / "runs"))  # the torn row at the budget is not read
     reproduce.main(argv + ["--plot"])
     warnings = capsys.readouterr().err.splitlines()
@@ -248,7 +248,7 @@ def test_each_run_row_counts_the_evaluations_that_held_after_the_first_success()
         },
         runs[1]: {"step": steps[:3], "success_rate": np.array([0, 0.2, 0.85])},  # never there, no D(A) column
     }
-    lines = reproduce.run_summaries(curves)
+    lines = figures.run_summaries(curves)
     # the runs are far from half their budget: no mean from there, and the last twentieth is all of it
     assert lines[-2] == f"| `{runs[0].name}` | 50 | 10 (0.50) | 20 | 2 of 4 | 1.00 (40) | — | 0.48 | 0.35 | 50 |"
     assert lines[-1] == f"| `{runs[1].name}` | 20 | 10 (0.20) | never | — | 0.85 (20) | — | 0.35 | 0.85 | — |"
@@ -273,7 +273,7 @@ def test_each_run_row_means_the_evals_from_half_the_budget_and_over_the_last_twe
     budget = run.total_timesteps
     steps = np.array([0, budget // 4, budget // 2, budget // 2 + 1, budget - budget // 20, budget - 1, budget])
     success = np.array([0, 0, 0.2, 0.4, 0.6, 0.8, 1.0])  # above 0 first at half the budget, best at the end
-    (row,) = reproduce.run_summaries({run: {"step": steps, "success_rate": success}})[-1:]
+    (row,) = figures.run_summaries({run: {"step": steps, "success_rate": success}})[-1:]
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[2] == f"{budget // 2:,} (0.20)"  # the first above 0
     assert cells[5] == f"1.00 ({budget:,})"
@@ -305,7 +305,7 @@ def test_the_attempts_table_gives_forward_success_and_the_auxiliary_share_per_te
     )
     write(runs[1], [(tenth + 1, "auxiliary", 1, 200)])  # only the auxiliary agent: no forward share to give
     capsys.readouterr()
-    lines = reproduce.attempt_summaries(runs, args)  # run 3 has no attempt log: no rows
+    lines = figures.attempt_summaries(runs, args)  # run 3 has no attempt log: no rows
     warnings = [w for w in capsys.readouterr().err.splitlines() if w.startswith("warning:")]
     path = tmp_path / f"{runs[0].name}.attempts.csv"
     assert [w.split(": ")[1] for w in warnings] == [f"{path}:10", f"{path}:11"]
@@ -322,9 +322,9 @@ def test_the_attempts_table_gives_forward_success_and_the_auxiliary_share_per_te
         "|  | auxiliary: share of attempts | — | 1.00 (to 100k) |" + " — |" * 8,
         "|  | auxiliary: share of steps | — | 1.00 (to 100k) |" + " — |" * 8,
     ]
-    assert reproduce.attempt_summaries(runs[2:], args) == []
+    assert figures.attempt_summaries(runs[2:], args) == []
     (tmp_path / f"{runs[2].name}.attempts.csv").mkdir()  # unreadable: reported, no rows, no crash
-    assert reproduce.attempt_summaries(runs[2:], args) == []
+    assert figures.attempt_summaries(runs[2:], args) == []
     assert "cannot be read" in capsys.readouterr().err
 
 
@@ -353,7 +353,7 @@ def test_tensorboard_curriculum_lets_each_resumed_file_replace_the_earlier_from_
     # and 500 again (a file started later at unix time 1000, which sorts before 999 as text)
     write_curriculum_events(tmp_path, 999, [(100, 0.1), (200, 0.2), (300, 0.3), (400, 0.4)])
     write_curriculum_events(tmp_path, 1000, [(300, 0.33), (500, 0.55), (600, 0.66)])
-    c = reproduce.tensorboard_curriculum(str(tmp_path))
+    c = logs.tensorboard_curriculum(str(tmp_path))
     assert c["step"].tolist() == [100, 200, 300, 500, 600]
     assert np.allclose(c["forward_distance"], [0.1, 0.2, 0.33, 0.55, 0.66])
     assert np.allclose(c["auxiliary_distance"], [0.05, 0.1, 0.165, 0.275, 0.33])
@@ -361,8 +361,8 @@ def test_tensorboard_curriculum_lets_each_resumed_file_replace_the_earlier_from_
     # resumed again from 500, killed before its first curriculum update: its SPS at 550 still
     # tells that what followed 500 was dropped (as the csv logs drop it)
     write_curriculum_events(tmp_path, 1001, [(550, None)])
-    assert reproduce.tensorboard_curriculum(str(tmp_path))["step"].tolist() == [100, 200, 300, 500]
-    assert reproduce.tensorboard_curriculum(str(tmp_path / "nowhere")) == {}
+    assert logs.tensorboard_curriculum(str(tmp_path))["step"].tolist() == [100, 200, 300, 500]
+    assert logs.tensorboard_curriculum(str(tmp_path / "nowhere")) == {}
 
 
 def test_export_copies_each_runs_logs_under_the_names_plot_from_reads(tmp_path, capsys):
@@ -433,16 +433,16 @@ def test_export_takes_a_curriculum_log_over_tensorboard_and_drops_copies_of_logs
     reproduce.main(grid + ["--runs-dir", str(tmp_path / "runs"), "--export", str(snapshot)])
     assert sorted(os.listdir(snapshot)) == [f"{run.name}{x}" for x in (".attempts.csv", ".csv", "_curriculum.jsonl")]
     args = reproduce.Args(from_dir=str(snapshot))
-    c = reproduce.curriculum_distances(run, args)
+    c = logs.curriculum_distances(run, args)
     assert c["step"].tolist() == [100, 200]
     assert c["forward_distance"][0] == 0.4 and np.isnan(c["forward_distance"][1])
-    lines = reproduce.attempt_summaries([run], args)
+    lines = figures.attempt_summaries([run], args)
     # the update without distances counts for nothing; the log ends with the attempts' at 200
     assert "|  | curriculum: forward goals to targets | 0.40 (to 200) |" + " — |" * 9 in lines
 
 
 def test_step_counts_in_column_headers():
-    assert [reproduce.fmt_steps(n) for n in (0, 500, 12_500, 680_914, 999_600, 1_000_000, 1_500_000)] == [
+    assert [figures.fmt_steps(n) for n in (0, 500, 12_500, 680_914, 999_600, 1_000_000, 1_500_000)] == [
         "0",
         "500",
         "12.5k",
@@ -510,6 +510,24 @@ def test_plot_from_the_committed_eval_files_redraws_the_committed_table(tmp_path
     with open(os.path.join(ROOT, "figures", "ablation.md")) as f:
         assert (tmp_path / "ablation.md").read_text() == f.read()
     assert (tmp_path / "ablation.png").stat().st_size > 10_000
+
+
+def test_plot_writes_under_the_runs_dir_unless_told_and_never_into_the_committed_figures(tmp_path, monkeypatch):
+    """A user who plots the README's first sweep, or redraws a committed table, gets the figure under
+    <runs-dir>/_figures; only --figures-dir figures writes into figures/."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "figures").mkdir()
+    (tmp_path / "figures" / "ablation.md").write_text("the committed table\n")
+    argv = ["--figure", "ablation", "--scale", "cpu", "--env-ids", "PointUMaze", "--variants", "ibc", "naive"]
+    argv += ["--seeds", "1", "--plot", "--from", os.path.join(ROOT, "figures", "ablation_eval")]
+    reproduce.main(argv)
+    assert os.listdir(tmp_path / "figures") == ["ablation.md"]
+    assert (tmp_path / "figures" / "ablation.md").read_text() == "the committed table\n"
+    assert {"ablation.md", "ablation.png"} <= set(os.listdir(tmp_path / "runs" / "_figures"))
+    reproduce.main(argv + ["--runs-dir", "elsewhere/runs"])
+    assert (tmp_path / "elsewhere" / "runs" / "_figures" / "ablation.md").exists()
+    reproduce.main(argv + ["--figures-dir", "figures"])
+    assert (tmp_path / "figures" / "ablation.md").read_text().startswith("# ablation (cpu scale)")
 
 
 @pytest.fixture
@@ -581,7 +599,7 @@ def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_step
             line for line in section.splitlines() if line.startswith("| w/o bidirectional & auxiliary (naive), mean")
         ]
         assert row.split(" | ")[1:3] == ["0.53 [0.20–1.00] (n=3)", "0.25 [0.20–0.30] (n=2)"], row
-    for env_id, published in reproduce.PUBLISHED.items():
+    for env_id, published in figures.PUBLISHED.items():
         section = table.split(f"## {env_id}\n")[1].split("## ")[0]
         assert section.index("| IBC |") < section.index("| published:")  # ours first, then the published rows
         for method, sources, by_step in published:
@@ -598,8 +616,8 @@ def test_earl_figure_draws_and_lists_the_published_numbers(scale, published_step
     assert "RISC (released data)" in legend.get_title().get_text()
     for ax, env_id in zip(fig.axes, ("SawyerDoor", "TabletopManipulation")):
         marks = [c for c in ax.containers if isinstance(c, matplotlib.container.ErrorbarContainer)]
-        assert len(marks) == len(reproduce.PUBLISHED[env_id])
-        for mark, (method, sources, by_step) in zip(marks, reproduce.PUBLISHED[env_id]):
+        assert len(marks) == len(figures.PUBLISHED[env_id])
+        for mark, (method, sources, by_step) in zip(marks, figures.PUBLISHED[env_id]):
             xs, ys = mark.lines[0].get_data()
             assert [round(x, -5) for x in xs] == published_steps  # side by side around each step
             assert list(ys) == pytest.approx([sum(by_step[s]) / 2 for s in published_steps])
@@ -743,7 +761,7 @@ def test_the_start_figure_gives_where_forward_attempts_start_per_tenth_of_the_bu
     text = header + ",start_to_rho0\n" + "".join(f"{s},{m},{ok},{n}" + ",0" * 6 + f",{d}\n" for s, m, ok, n, d in rows)
     (tmp_path / f"{runs[0].name}.attempts.csv").write_text(text)
     (tmp_path / f"{runs[1].name}.attempts.csv").write_text("step,mode,succeeded,length\n300,forward,0,300\n")
-    lines = reproduce.plot_attempt_starts(runs, args)
+    lines = figures.plot_attempt_starts(runs, args)
     assert os.path.exists(tmp_path / "out" / "door-auxiliary_starts.png")
     assert f"\n### `{runs[1].name}`\n" not in lines  # an attempts.csv without the start columns: no panel
     table = lines[lines.index(f"\n### `{runs[0].name}`\n") + 1 :]
@@ -754,4 +772,4 @@ def test_the_start_figure_gives_where_forward_attempts_start_per_tenth_of_the_bu
         "| reached the goal, from ρ_0 | 0.50 (n=2) | — |" + rest,
         "| reached the goal, from elsewhere | 1.00 (n=1) | 0.00 (n=1) |" + rest,
     ]
-    assert reproduce.plot_attempt_starts(runs[1:], args) == []
+    assert figures.plot_attempt_starts(runs[1:], args) == []

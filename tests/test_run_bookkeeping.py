@@ -69,15 +69,14 @@ def test_a_second_process_on_a_running_run_is_refused_naming_the_holder(tmp_path
 def test_the_lock_is_held_while_training_and_released_after(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     seen = []
-    original = run_bookkeeping.Run.steps
+    original = run_bookkeeping.Run.between_steps
 
-    def spy(self):
-        for step in original(self):
-            if step == 150:
-                seen.append(run_bookkeeping.lock_holder(self.dir))
-            yield step
+    def spy(self, step):
+        if step == 150:
+            seen.append(run_bookkeeping.lock_holder(self.dir))
+        return original(self, step)
 
-    monkeypatch.setattr(run_bookkeeping.Run, "steps", spy)
+    monkeypatch.setattr(run_bookkeeping.Run, "between_steps", spy)
     train("held", 200)
     assert seen == [os.getpid()]
     assert run_bookkeeping.lock_holder("runs/held") is None
@@ -221,6 +220,8 @@ def test_stop_signals_cover_a_closed_terminal_and_a_second_ctrl_c_stops_at_once(
     "extra, message",
     [
         (["--num-eval-episodes", str(2**63 - 1)], "--num-eval-episodes 9223372036854775807 is above its limit"),
+        # an integer flag with no bound of its own: the default bound, named in the message (not a KeyError)
+        (["--buffer-size", "1e300"], f"is above its limit {2**62}"),
         (["--critic-hidden-dim", "10000000"], "GiB of networks"),
         (["--run-name", "x" * 300], "at most 200 characters"),
         (["--run-name", "."], "must be a plain name"),
