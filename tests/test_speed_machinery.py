@@ -1,5 +1,5 @@
-"""The speed machinery below train() in both scripts computes what the plain code above it
-computes: the fused twin networks against the plain ones with the same weights (values,
+"""The fast forms both scripts run by default compute what their textbook forms compute: the
+fused twin networks against the plain ones (--no-fused-critic) with the same weights (values,
 gradients, whole agent updates, the curriculum's value pass), the bf16 wrapper against autocast
 itself, and --no-fused-critic training end to end."""
 
