@@ -12,6 +12,7 @@ tests/test_results_pages.py`` prints the FetchPush blocks to paste (``--write`` 
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import sys
@@ -57,11 +58,13 @@ PAGES = [
 ]
 
 FETCHPUSH_PAGE = "results/fetchpush.md"
-FETCHPUSH_RUNS = ("FetchPush__ibc__cpu__s1", "FetchPush__naive__cpu__s1")
-LABELS = {FETCHPUSH_RUNS[0]: "IBC, seed 1", FETCHPUSH_RUNS[1]: "naive RL, seed 1"}
+FETCHPUSH_RUNS = ("FetchPush__ibc__cpu__s1", "FetchPush__naive__cpu__s1", "FetchPush__oracle__cpu__s1")
+LABELS = dict(zip(FETCHPUSH_RUNS, ("IBC, seed 1", "naive RL, seed 1", "oracle RL, seed 1")))
 FETCHPUSH_2E5_RUNS = ("FetchPush__ibc__cpu__s1__30cd04", "FetchPush__ibc__cpu__s2__30cd04")
 WINDOW = 50_000  # the last steps whose evaluations are averaged (ten evaluations at the runs' 5000-step frequency)
 MOVED = 0.01  # m: a forward attempt "moved the block" when phi_f (the block's position) ended this far from its start
+AT_LIMIT = 0.01  # m: the block is "at a limit" when its x or y lies this close to the end of its slide joint's range
+PERIOD = 100_000  # steps of a row of the start table: the training env's hard-reset horizon on FetchPush
 
 
 def read_page(page: str) -> str:
@@ -113,23 +116,61 @@ def eval_cells(run_name: str, e: dict) -> list:
     ]
 
 
+def attempt_columns(path: str):
+    """A run's attempts.csv, and per attempt: it ran (was not met at its first step), it is a
+    forward attempt that ran, the block's start (x, y, z), and it moved the block more than MOVED."""
+    from benchmarks.logs import read_attempts_csv
+
+    a = read_attempts_csv(path)
+    ran = ~(a["succeeded"] & (a["length"] == 1) & ~a["auxiliary"])
+    start = np.stack([a[f"start_{i}"] for i in range(3)], axis=1)
+    end = np.stack([a[f"end_{i}"] for i in range(3)], axis=1)
+    return a, ran, ran & ~a["auxiliary"], start, np.linalg.norm(end - start, axis=1) > MOVED
+
+
+def fetchpush_starts(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_eval")) -> str:
+    """Where the runs' forward attempts start, per PERIOD steps: how many ran, how many moved the
+    block, and how many started with the block at a limit of its cage (within AT_LIMIT of the end of
+    an x or y slide joint's range, read from the env)."""
+    import envs_reset_free
+
+    env = envs_reset_free.make_env("FetchPush")
+    low, high = env.core.env.block_box_world()[:, :2]
+    env.close()
+    rows = []
+    for name in FETCHPUSH_RUNS:
+        a, _, forward, start, moved = attempt_columns(os.path.join(eval_dir, name + ".attempts.csv"))
+        at_limit = ((start[:, :2] < low + AT_LIMIT) | (start[:, :2] > high - AT_LIMIT)).any(axis=1)
+        period = (a["step"] - 1) // PERIOD
+        for p in range(int(period.max()) + 1):
+            in_p = forward & (period == p)
+            n = int(in_p.sum())
+            if n:
+                rows.append(
+                    f"| `{name}` | {p * PERIOD // 1000}k-{(p + 1) * PERIOD // 1000}k | {n:,} "
+                    f"| {100 * (in_p & moved).sum() / n:.1f} % | {100 * (in_p & at_limit).sum() / n:.0f} % |"
+                )
+    return "\n".join(
+        [
+            "| run | steps | forward attempts that ran | moved the block > 1 cm "
+            "| started with the block within 1 cm of a limit of its cage |",
+            "|---|---|---|---|---|",
+            *rows,
+        ]
+    )
+
+
 def fetchpush_interim(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_eval")) -> str:
     """The FetchPush page's interim block: one line saying how far the runs' evaluations reach,
     then per run its evaluations and its attempts (attempts.csv: forward attempts that ran, i.e.
     not met at their first step; of those, how many reached their goal and how many moved the block
     more than MOVED; the auxiliary agent's share of the attempts that ran)."""
-    from benchmarks.logs import read_attempts_csv, read_eval_csv
+    from benchmarks.logs import read_eval_csv
 
     rows, reach = [], []
     for name in FETCHPUSH_RUNS:
         e = read_eval_csv(os.path.join(eval_dir, name + ".csv"))
-        a = read_attempts_csv(os.path.join(eval_dir, name + ".attempts.csv"))
-        once = a["succeeded"] & (a["length"] == 1) & ~a["auxiliary"]
-        ran = ~once
-        forward = ran & ~a["auxiliary"]
-        start = np.stack([a[f"start_{i}"] for i in range(3)], axis=1)
-        end = np.stack([a[f"end_{i}"] for i in range(3)], axis=1)
-        moved = np.linalg.norm(end - start, axis=1) > MOVED
+        a, ran, forward, _, moved = attempt_columns(os.path.join(eval_dir, name + ".attempts.csv"))
         n = int(forward.sum())
         reached, shifted = int((forward & a["succeeded"]).sum()), int((forward & moved).sum())
         rows.append(
@@ -138,10 +179,12 @@ def fetchpush_interim(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_e
             + f" | {int(a['step'][-1]):,} | {n:,} | {reached:,} ({100 * reached / n:.2f} %) "
             f"| {shifted:,} ({100 * shifted / n:.1f} %) | {(ran & a['auxiliary']).sum() / ran.sum():.2f} |"
         )
-        reach.append(f"{int(e['step'][-1]):,} steps ({LABELS[name]})")
+        with open(os.path.join(eval_dir, name + ".run_config.json")) as f:
+            budget = json.load(f)["total_timesteps"]
+        reach.append(f"{int(e['step'][-1]):,} of {budget:,} steps ({LABELS[name]})")
     return "\n".join(
         [
-            f"Interim: evaluations to {' and '.join(reach)} of the 1,000,000-step budget.",
+            f"Interim: evaluations to {', '.join(reach)}.",
             "",
             "| run | evaluations to | eval success, mean of the last 50k steps | best eval (step) | D(A) "
             "| evals equal to the share of episodes whose goal is met at the start | attempts to "
@@ -195,7 +238,7 @@ def test_generated_table_is_in_its_page(page, tmp_path, monkeypatch):
 
 def test_fetchpush_tables_are_the_committed_data():
     text = read_page(FETCHPUSH_PAGE)
-    for block in (fetchpush_interim(), fetchpush_2e5()):
+    for block in (fetchpush_interim(), fetchpush_starts(), fetchpush_2e5()):
         assert block in text, (
             f"docs/{FETCHPUSH_PAGE} does not show what the committed csv files give; "
             f"python tests/test_results_pages.py --write updates it. Computed:\n{block}"
@@ -220,7 +263,7 @@ def write_fetchpush_page() -> None:
     """Replace the page's two computed blocks, each between its marker comments, with fresh ones."""
     path = os.path.join(DOCS, FETCHPUSH_PAGE)
     text = read_page(FETCHPUSH_PAGE)
-    for key, block in (("interim", fetchpush_interim()), ("2e5", fetchpush_2e5())):
+    for key, block in (("interim", fetchpush_interim()), ("starts", fetchpush_starts()), ("2e5", fetchpush_2e5())):
         begin, end = f"<!-- computed: {key} -->", f"<!-- end: {key} -->"
         pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
         if not pattern.search(text):
@@ -235,4 +278,4 @@ if __name__ == "__main__":
     if "--write" in sys.argv[1:]:
         write_fetchpush_page()
     else:
-        print(fetchpush_interim(), fetchpush_2e5(), sep="\n\n")
+        print(fetchpush_interim(), fetchpush_starts(), fetchpush_2e5(), sep="\n\n")
