@@ -245,6 +245,14 @@ def test_fetchpush_tables_are_the_committed_data():
         )
 
 
+def test_the_success_floor_of_the_benchmark_is_the_share_of_goals_met_at_reset():
+    """benchmarks/bench_envs.py --floor, the figure docs/environments.md gives, counts the resets whose
+    goal is met at the start exactly as the FetchPush tables' column does."""
+    from benchmarks.bench_envs import floor
+
+    assert float(floor("FetchPush", 60)) == pytest.approx(met_at_start("FetchPush", 1, 3).mean(), abs=1e-3)
+
+
 def test_links_of_the_pages_resolve():
     """Every relative link and image of these pages points to a file that exists."""
     bad = []
