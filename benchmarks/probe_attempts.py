@@ -15,7 +15,9 @@ a pinned campaign's runs must be continued by the code that made them.
 It writes ``attempt_starts.jsonl`` in the copy's run directory (one record per finished attempt:
 the step it ended, mode, succeeded, length, goal, phi_f and phi_a at its start) and prints, per
 mode, the attempts by the distance from where they started to their goal, in units of the
-task's success threshold, and how many reached it.
+task's success threshold, and how many reached it; where phi_f and phi_a are as long as each other
+(points of one space: on Fetch the block and the gripper), how far apart they were where each
+forward attempt started.
 """
 
 from __future__ import annotations
@@ -148,6 +150,15 @@ def summary(records: list, task) -> list:
                 lines.append(
                     f"  goal {lo}-{hi} thresholds from the start: {m.sum()} attempts, {ok[m].sum()} reached it"
                 )
+    forward = [r for r in records if r["mode"] == "forward"]
+    if forward and len(task.phi_f) == len(task.phi_a):  # both maps name points of one space: how far apart
+        gap = np.array([np.linalg.norm(np.subtract(r["phi_f"], r["phi_a"])) for r in forward])
+        near = 2 * task.threshold_f
+        lines.append(
+            f"forward attempts: phi_a to phi_f at the start median "
+            f"{np.median(gap):.3f}, 10-90th percentile {np.percentile(gap, 10):.3f}-{np.percentile(gap, 90):.3f}; "
+            f"{(gap < near).sum()} of {len(gap)} within {near:g} (2 thresholds)"
+        )
     if task.target_goals is not None:  # where forward attempts started and went, against the task's target list
         targets = np.array(task.target_goals)
 

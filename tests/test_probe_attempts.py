@@ -60,3 +60,20 @@ def test_the_probe_names_the_checkpoints_it_has(tmp_path, monkeypatch):
         SystemExit, match="has no checkpoint_000000000200.pt; its checkpoints: checkpoint_000000000300.pt"
     ):
         probe_attempts.main([str(tmp_path / "runs" / "probed"), "--checkpoint", "200"])
+
+
+def test_the_summary_says_how_far_apart_phi_f_and_phi_a_were_where_forward_attempts_started():
+    """Where both goal maps name points of one space (Fetch: block and gripper), the summary gives
+    their distance at each forward start; where they do not (Tabletop: 4 and 2 coordinates), none."""
+    record = dict(mode="forward", succeeded=False, length=50, goal=[1.3, 0.75, 0.425])
+    gaps = (0.05, 0.3, 0.6)  # the gripper this far above the block
+    records = [record | dict(phi_f=[1.3, 0.75, 0.425], phi_a=[1.3, 0.75, 0.425 + g]) for g in gaps]
+    lines = probe_attempts.summary(records, envs_reset_free.get_task("FetchPush"))
+    assert "phi_a to phi_f at the start median 0.300, 10-90th percentile 0.100-0.540; 1 of 3 within 0.1" in "\n".join(
+        lines
+    )
+    tabletop = [record | dict(phi_f=[0.0, 0.0, 1.0, 1.0], phi_a=[0.0, 0.0, 0.0, 0.0], goal=[1.0, 1.0, 1.0, 1.0])]
+    assert not any(
+        "phi_a to phi_f" in line
+        for line in probe_attempts.summary(tabletop, envs_reset_free.get_task("TabletopManipulation"))
+    )

@@ -160,6 +160,21 @@ def fetchpush_starts(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_ev
     )
 
 
+def fetchpush_probes(probe_dir: str = os.path.join(ROOT, "figures", "fetchpush_eval", "probes")) -> str:
+    """What ``benchmarks/probe_attempts.py`` printed for each committed probe of a FetchPush run (its
+    attempt_starts.jsonl, named <run>_from_<checkpoint step>.jsonl), recomputed from the file."""
+    import envs_reset_free
+    from benchmarks.probe_attempts import summary
+
+    task, lines = envs_reset_free.get_task("FetchPush"), []
+    for name in sorted(os.listdir(probe_dir)):
+        with open(os.path.join(probe_dir, name)) as f:
+            records = [json.loads(line) for line in f]
+        run, step = name[: -len(".jsonl")].rsplit("_from_", 1)
+        lines += [f"{run}, {len(records)} attempts from step {int(step):,}:", *summary(records, task), ""]
+    return "```text\n" + "\n".join(lines[:-1]) + "\n```"
+
+
 def fetchpush_interim(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_eval")) -> str:
     """The FetchPush page's interim block: one line saying how far the runs' evaluations reach,
     then per run its evaluations and its attempts (attempts.csv: forward attempts that ran, i.e.
@@ -238,7 +253,7 @@ def test_generated_table_is_in_its_page(page, tmp_path, monkeypatch):
 
 def test_fetchpush_tables_are_the_committed_data():
     text = read_page(FETCHPUSH_PAGE)
-    for block in (fetchpush_interim(), fetchpush_starts(), fetchpush_2e5()):
+    for block in (fetchpush_interim(), fetchpush_starts(), fetchpush_probes(), fetchpush_2e5()):
         assert block in text, (
             f"docs/{FETCHPUSH_PAGE} does not show what the committed csv files give; "
             f"python tests/test_results_pages.py --write updates it. Computed:\n{block}"
@@ -271,7 +286,8 @@ def write_fetchpush_page() -> None:
     """Replace the page's two computed blocks, each between its marker comments, with fresh ones."""
     path = os.path.join(DOCS, FETCHPUSH_PAGE)
     text = read_page(FETCHPUSH_PAGE)
-    for key, block in (("interim", fetchpush_interim()), ("starts", fetchpush_starts()), ("2e5", fetchpush_2e5())):
+    blocks = [("interim", fetchpush_interim()), ("starts", fetchpush_starts()), ("probes", fetchpush_probes())]
+    for key, block in blocks + [("2e5", fetchpush_2e5())]:
         begin, end = f"<!-- computed: {key} -->", f"<!-- end: {key} -->"
         pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
         if not pattern.search(text):
@@ -286,4 +302,4 @@ if __name__ == "__main__":
     if "--write" in sys.argv[1:]:
         write_fetchpush_page()
     else:
-        print(fetchpush_interim(), fetchpush_starts(), fetchpush_2e5(), sep="\n\n")
+        print(fetchpush_interim(), fetchpush_starts(), fetchpush_probes(), fetchpush_2e5(), sep="\n\n")
