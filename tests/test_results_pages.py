@@ -129,32 +129,39 @@ def attempt_columns(path: str):
 
 
 def fetchpush_starts(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_eval")) -> str:
-    """Where the runs' forward attempts start, per PERIOD steps: how many ran, how many moved the
-    block, and how many started with the block at a limit of its cage (within AT_LIMIT of the end of
-    an x or y slide joint's range, read from the env)."""
+    """Where the runs' forward attempts start, per PERIOD steps: how many ran, reached their goal and
+    moved the block, how many started with the block at a limit of its cage (within AT_LIMIT of the
+    end of an x or y slide joint's range, read from the env), and the mean forward distance of the
+    curriculum updates (curriculum.jsonl: mean_j ||g_f,j - g*_j|| / max_goal_distance)."""
     import envs_reset_free
 
     env = envs_reset_free.make_env("FetchPush")
     low, high = env.core.env.block_box_world()[:, :2]
     env.close()
+    from run_bookkeeping import read_curriculum_log
+
     rows = []
     for name in FETCHPUSH_RUNS:
         a, _, forward, start, moved = attempt_columns(os.path.join(eval_dir, name + ".attempts.csv"))
         at_limit = ((start[:, :2] < low + AT_LIMIT) | (start[:, :2] > high - AT_LIMIT)).any(axis=1)
         period = (a["step"] - 1) // PERIOD
+        updates = read_curriculum_log(os.path.join(eval_dir, name + "_curriculum.jsonl"))
         for p in range(int(period.max()) + 1):
             in_p = forward & (period == p)
             n = int(in_p.sum())
+            distances = [u["stats"]["forward_distance"] for u in updates if u["step"] // PERIOD == p]
             if n:
                 rows.append(
                     f"| `{name}` | {p * PERIOD // 1000}k-{(p + 1) * PERIOD // 1000}k | {n:,} "
-                    f"| {100 * (in_p & moved).sum() / n:.1f} % | {100 * (in_p & at_limit).sum() / n:.0f} % |"
+                    f"| {100 * (in_p & a['succeeded']).sum() / n:.1f} % | {100 * (in_p & moved).sum() / n:.1f} % "
+                    f"| {100 * (in_p & at_limit).sum() / n:.0f} % | "
+                    + (f"{np.mean(distances):.2f} ({len(distances)} updates) |" if distances else "— |")
                 )
     return "\n".join(
         [
-            "| run | steps | forward attempts that ran | moved the block > 1 cm "
-            "| started with the block within 1 cm of a limit of its cage |",
-            "|---|---|---|---|---|",
+            "| run | steps | forward attempts that ran | reached their goal | moved the block > 1 cm "
+            "| started with the block within 1 cm of a limit of its cage | curriculum: forward distance |",
+            "|---|---|---|---|---|---|---|",
             *rows,
         ]
     )
