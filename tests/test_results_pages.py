@@ -101,16 +101,18 @@ def met_at_start(env_id: str, seed: int, evaluations: int, episodes: int = 20) -
 
 
 def eval_cells(run_name: str, e: dict) -> list:
-    """A run's evaluation cells: where they reach, the mean over the last WINDOW steps, the best,
-    D(A) at the last one, and how many equal the share of episodes whose goal is met at the start."""
+    """A run's evaluation cells: where they reach, the mean over the last WINDOW steps, the best (and
+    the share of that evaluation's episodes whose goal is met at the start, its floor), D(A) at the
+    last one, and how many evaluations equal their floor."""
     steps, success = e["step"].astype(int), e["success_rate"]
     last = success[steps > steps[-1] - WINDOW]
     best = int(np.argmax(success))
-    same = int(np.sum(np.isclose(success, met_at_start("FetchPush", seed_of(run_name), len(steps)))))
+    floor = met_at_start("FetchPush", seed_of(run_name), len(steps))
+    same = int(np.sum(np.isclose(success, floor)))
     return [
         f"{steps[-1]:,}",
         f"{last.mean():.2f} ({len(last)} evaluations)",
-        f"{success[best]:.2f} ({steps[best]:,})",
+        f"{success[best]:.2f} ({steps[best]:,}; floor {floor[best]:.2f})",
         f"{e['deployed_policy_metric'][-1]:,.0f}",
         f"{same} of {len(steps)}",
     ]
@@ -146,22 +148,27 @@ def fetchpush_starts(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_ev
         at_limit = ((start[:, :2] < low + AT_LIMIT) | (start[:, :2] > high - AT_LIMIT)).any(axis=1)
         period = (a["step"] - 1) // PERIOD
         updates = read_curriculum_log(os.path.join(eval_dir, name + "_curriculum.jsonl"))
-        for p in range(int(period.max()) + 1):
-            in_p = forward & (period == p)
-            n = int(in_p.sum())
-            distances = [u["stats"]["forward_distance"] for u in updates if u["step"] // PERIOD == p]
-            if n:
+
+        def share(of, among):
+            return f"{100 * (of & among).sum() / among.sum():.1f} %" if among.any() else "—"
+
+        windows = [(f"{p * PERIOD // 1000}k-{(p + 1) * PERIOD // 1000}k", p) for p in range(period.max() + 1)]
+        for label, p in windows + [("all", None)]:
+            in_p = forward & (period == p if p is not None else True)
+            distances = [u["stats"]["forward_distance"] for u in updates if p is None or u["step"] // PERIOD == p]
+            if in_p.any():
                 rows.append(
-                    f"| `{name}` | {p * PERIOD // 1000}k-{(p + 1) * PERIOD // 1000}k | {n:,} "
-                    f"| {100 * (in_p & a['succeeded']).sum() / n:.1f} % | {100 * (in_p & moved).sum() / n:.1f} % "
-                    f"| {100 * (in_p & at_limit).sum() / n:.0f} % | "
+                    f"| `{name}` | {label} | {int(in_p.sum()):,} | {share(a['succeeded'], in_p)} "
+                    f"| {share(moved, in_p)} | {share(at_limit, in_p)} "
+                    f"| {share(moved, in_p & at_limit)} | {share(moved, in_p & ~at_limit)} | "
                     + (f"{np.mean(distances):.2f} ({len(distances)} updates) |" if distances else "— |")
                 )
     return "\n".join(
         [
             "| run | steps | forward attempts that ran | reached their goal | moved the block > 1 cm "
-            "| started with the block within 1 cm of a limit of its cage | curriculum: forward distance |",
-            "|---|---|---|---|---|---|---|",
+            "| started with the block within 1 cm of a limit of its cage | moved it, of those at a limit "
+            "| moved it, of those away from the limits | curriculum: forward distance |",
+            "|---|---|---|---|---|---|---|---|---|",
             *rows,
         ]
     )
@@ -208,7 +215,7 @@ def fetchpush_interim(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_e
         [
             f"Interim: evaluations to {', '.join(reach)}.",
             "",
-            "| run | evaluations to | eval success, mean of the last 50k steps | best eval (step) | D(A) "
+            "| run | evaluations to | eval success, mean of the last 50k steps | best eval (step; its floor) | D(A) "
             "| evals equal to the share of episodes whose goal is met at the start | attempts to "
             "| forward attempts that ran | reached their goal | moved the block > 1 cm "
             "| auxiliary share of the attempts that ran |",
@@ -232,7 +239,7 @@ def fetchpush_2e5(eval_dir: str = os.path.join(ROOT, "figures", "main_eval")) ->
         )
     return "\n".join(
         [
-            "| run | evaluations to | eval success, mean of the last 50k steps | best eval (step) | D(A) "
+            "| run | evaluations to | eval success, mean of the last 50k steps | best eval (step; its floor) | D(A) "
             "| evals equal to the share of episodes whose goal is met at the start | mean of the last five evals "
             "| auxiliary ratio at the last eval |",
             "|---|---|---|---|---|---|---|---|",
