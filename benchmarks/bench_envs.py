@@ -34,15 +34,17 @@ def speed(env_id: str, steps: int, repeats: int) -> str:
     return f"{best:10.0f}"
 
 
-def floor(env_id: str, resets: int) -> str:
+def met_at_reset(env_id: str, resets: int, seed: int = 1) -> np.ndarray:
+    """For each of ``resets`` resets of the evaluation env of a run of ``seed`` (the scripts seed it
+    seed + 10,000), whether the episode's goal is met where it starts."""
     task = envs_reset_free.get_task(env_id)
-    env = envs_reset_free.make_eval_env(env_id, seed=1 + 10_000)
-    met = 0
+    env = envs_reset_free.make_eval_env(env_id, seed=seed + 10_000)
+    met = []
     for _ in range(resets):
         obs, _ = env.reset()
-        met += bool(task.is_success(obs["achieved_goal"], obs["desired_goal"], "forward"))
+        met.append(bool(task.is_success(obs["achieved_goal"], obs["desired_goal"], "forward")))
     env.close()
-    return f"{met / resets:10.3f}"
+    return np.array(met)
 
 
 def main():
@@ -55,7 +57,8 @@ def main():
     a = p.parse_args()
     print(f"{'env id':24s} {'met at reset' if a.floor else 'steps/s':>12s}")
     for env_id in a.env_ids:
-        print(f"{env_id:24s} {floor(env_id, a.resets) if a.floor else speed(env_id, a.steps, a.repeats)}")
+        figure = f"{met_at_reset(env_id, a.resets).mean():10.3f}" if a.floor else speed(env_id, a.steps, a.repeats)
+        print(f"{env_id:24s} {figure}")
 
 
 if __name__ == "__main__":

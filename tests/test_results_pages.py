@@ -85,19 +85,9 @@ def met_at_start(env_id: str, seed: int, evaluations: int, episodes: int = 20) -
     """Per evaluation of a run, the share of its episodes whose goal is met where the episode
     starts: the success rate of a policy that never moves the object.  The scripts' evaluation env
     (seed = run seed + 10,000, ``episodes`` resets per evaluation) is only reset, never stepped."""
-    import envs_reset_free
+    from benchmarks.bench_envs import met_at_reset
 
-    task = envs_reset_free.get_task(env_id)
-    env = envs_reset_free.make_eval_env(env_id, seed=seed + 10_000)
-    shares = []
-    for _ in range(evaluations):
-        met = 0
-        for _ in range(episodes):
-            obs, _ = env.reset()
-            met += bool(task.is_success(obs["achieved_goal"], obs["desired_goal"], "forward"))
-        shares.append(met / episodes)
-    env.close()
-    return np.array(shares)
+    return met_at_reset(env_id, evaluations * episodes, seed).reshape(evaluations, episodes).mean(axis=1)
 
 
 def eval_cells(run_name: str, e: dict) -> list:
@@ -272,14 +262,6 @@ def test_fetchpush_tables_are_the_committed_data():
             f"docs/{FETCHPUSH_PAGE} does not show what the committed csv files give; "
             f"python tests/test_results_pages.py --write updates it. Computed:\n{block}"
         )
-
-
-def test_the_success_floor_of_the_benchmark_is_the_share_of_goals_met_at_reset():
-    """benchmarks/bench_envs.py --floor, the figure docs/environments.md gives, counts the resets whose
-    goal is met at the start exactly as the FetchPush tables' column does."""
-    from benchmarks.bench_envs import floor
-
-    assert float(floor("FetchPush", 60)) == pytest.approx(met_at_start("FetchPush", 1, 3).mean(), abs=1e-3)
 
 
 def test_links_of_the_pages_resolve():
