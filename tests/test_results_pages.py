@@ -120,27 +120,28 @@ def attempt_columns(path: str):
     return a, ran, ran & ~a["auxiliary"], start, np.linalg.norm(end - start, axis=1) > MOVED
 
 
+def share(of: np.ndarray, among: np.ndarray) -> str:
+    """The percentage of the attempts ``among`` that are also ``of`` ("—" when there are none)."""
+    return f"{100 * (of & among).sum() / among.sum():.1f} %" if among.any() else "—"
+
+
 def fetchpush_starts(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_eval")) -> str:
     """Where the runs' forward attempts start, per PERIOD steps: how many ran, reached their goal and
     moved the block, how many started with the block at a limit of its cage (within AT_LIMIT of the
     end of an x or y slide joint's range, read from the env), and the mean forward distance of the
     curriculum updates (curriculum.jsonl: mean_j ||g_f,j - g*_j|| / max_goal_distance)."""
     import envs_reset_free
+    from run_bookkeeping import read_curriculum_log
 
     env = envs_reset_free.make_env("FetchPush")
     low, high = env.core.env.block_box_world()[:, :2]
     env.close()
-    from run_bookkeeping import read_curriculum_log
-
     rows = []
     for name in FETCHPUSH_RUNS:
         a, _, forward, start, moved = attempt_columns(os.path.join(eval_dir, name + ".attempts.csv"))
         at_limit = ((start[:, :2] < low + AT_LIMIT) | (start[:, :2] > high - AT_LIMIT)).any(axis=1)
         period = (a["step"] - 1) // PERIOD
         updates = read_curriculum_log(os.path.join(eval_dir, name + "_curriculum.jsonl"))
-
-        def share(of, among):
-            return f"{100 * (of & among).sum() / among.sum():.1f} %" if among.any() else "—"
 
         windows = [(f"{p * PERIOD // 1000}k-{(p + 1) * PERIOD // 1000}k", p) for p in range(period.max() + 1)]
         for label, p in windows + [("all", None)]:
