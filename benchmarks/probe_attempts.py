@@ -13,11 +13,12 @@ copy's eval.csv with the run's).  With ``--code DIR`` the scripts of the checkou
 a pinned campaign's runs must be continued by the code that made them.
 
 It writes ``attempt_starts.jsonl`` in the copy's run directory (one record per finished attempt:
-the step it ended, mode, succeeded, length, goal, phi_f and phi_a at its start) and prints, per
+the step it ended, mode, succeeded, length, goal, phi_f and phi_a at its start, and, but for the
+last attempt, phi_f_end and phi_a_end at the state it ended in) and prints, per
 mode, the attempts by the distance from where they started to their goal, in units of the
 task's success threshold, and how many reached it; where phi_f and phi_a are as long as each other
 (points of one space: on Fetch the block and the gripper), how far apart they were where each
-forward attempt started.
+forward attempt started and ended, and how far phi_a went in between.
 """
 
 from __future__ import annotations
@@ -81,13 +82,16 @@ def main(argv=None) -> str:
 
     # the env the run trains on, its goal commands recorded: step counts from the checkpoint on
     env = (envs_reset_free.make_eval_env if args.oracle else envs_reset_free.make_env)(args.env_id, seed=args.seed)
-    starts, clock = [], {"step": None}
+    starts, clock = [], {"step": None, "last": None}
     step, reset, set_goal = env.step, env.reset, env.set_goal
 
     def record(obs, mode):
         if (
             clock["step"] is not None
         ):  # the goal of the first attempt, set before the checkpoint is restored, is not one
+            if starts and starts[-1]["start"] < clock["step"]:  # the attempt before ended at the last step's state
+                last = clock["last"]
+                starts[-1] |= dict(phi_f_end=task.phi_f_of(last).tolist(), phi_a_end=task.phi_a_of(last).tolist())
             o = obs["observation"]
             starts.append(
                 dict(start=clock["step"], mode=mode, goal=obs["desired_goal"].tolist())
@@ -98,7 +102,9 @@ def main(argv=None) -> str:
     def stepped(action):
         clock["step"] = a.checkpoint if clock["step"] is None else clock["step"]
         clock["step"] += 1
-        return step(action)
+        out = step(action)
+        clock["last"] = out[0]["observation"]
+        return out
 
     env.step = stepped
     env.reset = lambda **k: (lambda out: (record(out[0], "forward"), out[1]))(reset(**k))
@@ -159,6 +165,15 @@ def summary(records: list, task) -> list:
             f"{np.median(gap):.3f}, 10-90th percentile {np.percentile(gap, 10):.3f}-{np.percentile(gap, 90):.3f}; "
             f"{(gap < near).sum()} of {len(gap)} within {near:g} (2 thresholds)"
         )
+        ended = [r for r in forward if "phi_a_end" in r]  # probes written before ends were recorded have none
+        if ended:
+            gap = np.array([np.linalg.norm(np.subtract(r["phi_f_end"], r["phi_a_end"])) for r in ended])
+            went = np.array([np.linalg.norm(np.subtract(r["phi_a_end"], r["phi_a"])) for r in ended])
+            lines.append(
+                f"forward attempts: phi_a to phi_f at the end median {np.median(gap):.3f}, 10-90th percentile "
+                f"{np.percentile(gap, 10):.3f}-{np.percentile(gap, 90):.3f}; {(gap < near).sum()} of {len(gap)} "
+                f"within {near:g}; phi_a moved a median {np.median(went):.3f} from where it started"
+            )
     if task.target_goals is not None:  # where forward attempts started and went, against the task's target list
         targets = np.array(task.target_goals)
 

@@ -48,6 +48,11 @@ def test_the_probe_repeats_the_run_and_records_where_each_attempt_started(tmp_pa
         assert r["start"] == r["step"] - r["length"]
         assert len(r["goal"]) == len(r["phi_f"]) == len(r["phi_a"]) == task.goal_dim
         assert np.all(np.abs(r["phi_f"]) < 10)  # a point in the maze
+    # each attempt ended where the next began (no hard reset in these steps)
+    by_start = sorted(records, key=lambda r: r["start"])
+    for r, after in zip(by_start, by_start[1:]):
+        assert r["step"] == after["start"]
+        assert (r["phi_f_end"], r["phi_a_end"]) == (after["phi_f"], after["phi_a"])
     out = capsys.readouterr().out
     assert f"{len(records)} attempts from step 300 to 600" in out and "forward: " in out
 
@@ -72,6 +77,12 @@ def test_the_summary_says_how_far_apart_phi_f_and_phi_a_were_where_forward_attem
     assert "phi_a to phi_f at the start median 0.300, 10-90th percentile 0.100-0.540; 1 of 3 within 0.1" in "\n".join(
         lines
     )
+    ended = [r | dict(phi_f_end=r["phi_f"], phi_a_end=np.add(r["phi_a"], [0, 0, 0.5]).tolist()) for r in records]
+    assert "phi_a to phi_f at the end" not in "\n".join(lines)  # a probe that did not record ends says nothing
+    assert (
+        "phi_a to phi_f at the end median 0.800, 10-90th percentile 0.600-1.040; 0 of 3 within 0.1; "
+        "phi_a moved a median 0.500 from where it started"
+    ) in "\n".join(probe_attempts.summary(ended, envs_reset_free.get_task("FetchPush")))
     tabletop = [record | dict(phi_f=[0.0, 0.0, 1.0, 1.0], phi_a=[0.0, 0.0, 0.0, 0.0], goal=[1.0, 1.0, 1.0, 1.0])]
     assert not any(
         "phi_a to phi_f" in line
