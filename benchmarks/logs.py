@@ -81,6 +81,11 @@ TENSORBOARD_CURRICULUM = ".curriculum.csv"
 
 CURRICULUM_SCALARS = ("cost", "forward_distance", "auxiliary_distance")
 
+# and, for every run, each agent's temperature, policy entropy and mean Q from tensorboard's
+# losses/* scalars: how fast exploration narrowed, which no csv log records
+TENSORBOARD_LOSSES = ".losses.csv"
+LOSS_SCALARS = tuple(f"{agent}_{k}" for agent in ("forward", "auxiliary") for k in ("alpha", "entropy", "q_mean"))
+
 
 def log_path(name: str, args: Args, log: str) -> str:
     """Where one of run ``name``'s logs (a key of KEPT_NAMES) is: in its directory, or the copy kept under --from."""
@@ -132,20 +137,22 @@ def read_attempts_csv(path: str) -> dict:
     return dict(zip(names, (np.array(col) for col in zip(*rows))))
 
 
-def tensorboard_curriculum(run_dir: str) -> dict:
-    """The curriculum/* scalars of a run's tensorboard events (CURRICULUM_SCALARS) as arrays, with
-    ``step`` ({} where there are none): for runs of code that wrote no curriculum.jsonl.  A resumed
-    run writes a new events file and logs again what follows its checkpoint, so each file (in the
-    order they were started) replaces what the earlier ones hold from its own first step on (of any
-    scalar: its first curriculum update may come later), as a resumed run drops the records of its
-    csv logs after the checkpoint."""
+def tensorboard_scalars(run_dir: str, group: str, names: tuple, together: bool = True) -> dict:
+    """The scalars ``<group>/<name>`` of a run's tensorboard events as arrays keyed by name, with
+    ``step`` ({} where there are none).  ``together``: only the steps where all of them were logged
+    (one curriculum update logs them all); else every step where any was (the forward and auxiliary
+    agents log their losses at steps of their own), nan where one was not.  A resumed run writes a
+    new events file and logs again what follows its checkpoint, so each file (in the order they
+    were started) replaces what the earlier ones hold from its own first step on (of any scalar:
+    its first curriculum update may come later), as a resumed run drops the records of its csv logs
+    after the checkpoint."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     def started(path):  # events.out.tfevents.<unix time>.<host>.<pid>.<n>
         parts = os.path.basename(path).split(".")
         return (int(parts[3]) if len(parts) > 3 and parts[3].isdigit() else 0, path)
 
-    rows = {}  # step -> the CURRICULUM_SCALARS at that update
+    rows = {}  # step -> {name: value}
     for path in sorted(glob.glob(os.path.join(run_dir, "events.out.tfevents.*")), key=started):
         events = EventAccumulator(path, size_guidance={"scalars": 0, "images": 1, "tensors": 1, "histograms": 1})
         try:
@@ -157,16 +164,34 @@ def tensorboard_curriculum(run_dir: str) -> dict:
         if first is None:
             continue
         rows = {step: row for step, row in rows.items() if step < first}
-        if all(f"curriculum/{k}" in tags for k in CURRICULUM_SCALARS):
-            by_tag = [{e.step: e.value for e in events.Scalars(f"curriculum/{k}")} for k in CURRICULUM_SCALARS]
-            for step in set.intersection(*(set(v) for v in by_tag)):
-                rows[step] = tuple(v[step] for v in by_tag)
-    if not rows:
-        return {}
+        here = [k for k in names if f"{group}/{k}" in tags]
+        by_name = {k: {e.step: e.value for e in events.Scalars(f"{group}/{k}")} for k in here}
+        if together and len(by_name) < len(names):
+            continue
+        logged = [set(v) for v in by_name.values()]
+        for step in set.intersection(*logged) if together else set().union(*logged):
+            rows[step] = {k: v[step] for k, v in by_name.items() if step in v}
     steps = sorted(rows)
-    return {"step": np.array(steps, dtype=float)} | {
-        k: np.array([rows[s][i] for s in steps]) for i, k in enumerate(CURRICULUM_SCALARS)
-    }
+    return (
+        {"step": np.array(steps, dtype=float)} | {k: np.array([rows[s].get(k, np.nan) for s in steps]) for k in names}
+        if rows
+        else {}
+    )
+
+
+def tensorboard_curriculum(run_dir: str) -> dict:
+    """The curriculum/* scalars of a run's tensorboard events (CURRICULUM_SCALARS), for runs of code
+    that wrote no curriculum.jsonl (tensorboard_scalars)."""
+    return tensorboard_scalars(run_dir, "curriculum", CURRICULUM_SCALARS)
+
+
+def scalars_csv(scalars: dict, names: tuple) -> str | None:
+    """tensorboard_scalars' arrays as the text of a csv file (``step`` and ``names``), or None where there are none."""
+    if not scalars:
+        return None
+    columns = ["step", *names]
+    lines = [f"{int(row[0])}," + ",".join(f"{x:.6g}" for x in row[1:]) for row in zip(*(scalars[k] for k in columns))]
+    return ",".join(columns) + "\n" + "".join(line + "\n" for line in lines)
 
 
 def curriculum_distances(run: Run, args: Args) -> dict:

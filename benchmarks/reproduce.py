@@ -66,9 +66,13 @@ from benchmarks.figures import plot
 from benchmarks.logs import (
     CURRICULUM_SCALARS,
     KEPT_NAMES,
+    LOSS_SCALARS,
     TENSORBOARD_CURRICULUM,
+    TENSORBOARD_LOSSES,
     read_eval_csv,
+    scalars_csv,
     tensorboard_curriculum,
+    tensorboard_scalars,
 )
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -194,8 +198,9 @@ class Args:
     export: Annotated[Optional[str], tyro.conf.arg(metavar="DIR")] = None
     """copy each run's logs into DIR under the names --from reads (<run-name>.csv, .attempts.csv,
     .run_config.json, _curriculum.jsonl, or .curriculum.csv: the curriculum distances from tensorboard's
-    events, for runs of code that wrote no curriculum.jsonl), e.g. to commit a snapshot of running
-    runs; a run whose eval.csv in DIR reaches further than its own is left as it is"""
+    events, for runs of code that wrote no curriculum.jsonl; .losses.csv: each agent's temperature,
+    entropy and mean Q from tensorboard's events), e.g. to commit a snapshot of running runs; a run
+    whose eval.csv in DIR reaches further than its own is left as it is"""
     timeout_min: int = 24 * 60
     """slurm: time limit of one task, minutes"""
     partition: Optional[str] = None
@@ -598,19 +603,11 @@ def export(runs: list[Run], args: Args) -> None:
                     text = f.read()
                 # the line logs lose a row still being written; run_config.json is written whole
                 texts[suffix] = text if log.endswith(".json") else text[: text.rfind("\n") + 1]
-        texts[TENSORBOARD_CURRICULUM] = None
+        texts[TENSORBOARD_CURRICULUM] = None  # the curriculum's distances, from tensorboard where no jsonl has them
         if texts[KEPT_NAMES[run_bookkeeping.CURRICULUM_LOG]] is None:
-            c = tensorboard_curriculum(run_dir)
-            if c:
-                columns = ["step", *CURRICULUM_SCALARS]
-                texts[TENSORBOARD_CURRICULUM] = (
-                    ",".join(columns)
-                    + "\n"
-                    + "".join(
-                        f"{int(row[0])}," + ",".join(f"{x:.6g}" for x in row[1:]) + "\n"
-                        for row in zip(*(c[k] for k in columns))
-                    )
-                )
+            texts[TENSORBOARD_CURRICULUM] = scalars_csv(tensorboard_curriculum(run_dir), CURRICULUM_SCALARS)
+        losses = tensorboard_scalars(run_dir, "losses", LOSS_SCALARS, together=False)
+        texts[TENSORBOARD_LOSSES] = scalars_csv(losses, LOSS_SCALARS)
         for suffix, text in texts.items():
             path = os.path.join(args.export, run.name + suffix)
             if text is not None:

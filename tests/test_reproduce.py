@@ -459,6 +459,43 @@ def test_export_takes_a_curriculum_log_over_tensorboard_and_drops_copies_of_logs
     assert "|  | curriculum: forward goals to targets | 0.40 (to 200) |" + " — |" * 9 in lines
 
 
+def test_export_takes_each_agents_losses_from_tensorboard_logged_at_steps_of_their_own(tmp_path):
+    """The forward and auxiliary agents log their temperature, entropy and mean Q at steps of their
+    own: the losses copy has every step either logged, nan where one did not; a resumed run's file
+    replaces what the earlier one holds from its first step on."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    grid = ["--figure", "earl", "--scale", "cpu", "--env-ids", "SawyerDoor", "--variants", "ibc", "--seeds", "1"]
+    (run,) = reproduce.main(grid + ["--dry-run"])
+    d = tmp_path / "runs" / run.name
+    d.mkdir(parents=True)
+    (d / "eval.csv").write_text(
+        "step,wall_seconds,success_rate,return,deployed_policy_metric,auxiliary_ratio\n0,1,0,-1,0,0\n"
+    )
+    for started, logged in (
+        (999, [(1000, "forward", 0.5), (2000, "auxiliary", 0.4), (3000, "forward", 0.3)]),
+        (1000, [(2500, "forward", 0.2)]),
+    ):  # resumed from a checkpoint at 2500
+        scratch = d / f"scratch{started}"
+        writer = SummaryWriter(str(scratch))
+        for step, agent, alpha in logged:
+            for k, v in (("alpha", alpha), ("entropy", -4.0), ("q_mean", -10 * alpha)):
+                writer.add_scalar(f"losses/{agent}_{k}", v, step)
+        writer.close()
+        (path,) = scratch.glob("events.out.tfevents.*")
+        path.rename(d / f"events.out.tfevents.{started}.host.{started}.0")
+        scratch.rmdir()
+    snapshot = tmp_path / "snapshot"
+    reproduce.main(grid + ["--runs-dir", str(tmp_path / "runs"), "--export", str(snapshot)])
+    assert (snapshot / f"{run.name}.losses.csv").read_text().splitlines() == [
+        "step,forward_alpha,forward_entropy,forward_q_mean,auxiliary_alpha,auxiliary_entropy,auxiliary_q_mean",
+        "1000,0.5,-4,-5,nan,nan,nan",
+        "2000,nan,nan,nan,0.4,-4,-4",
+        "2500,0.2,-4,-2,nan,nan,nan",
+    ]
+    assert logs.read_eval_csv(str(snapshot / f"{run.name}.losses.csv"))["forward_alpha"][0] == 0.5  # reads back
+
+
 def test_step_counts_in_column_headers():
     assert [figures.fmt_steps(n) for n in (0, 500, 12_500, 680_914, 999_600, 1_000_000, 1_500_000)] == [
         "0",
