@@ -32,6 +32,7 @@ import shutil
 import sys
 
 import numpy as np
+import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BINS = (0, 1, 2, 5, 10, np.inf)  # start-to-goal distance, in units of the mode's success threshold
@@ -44,6 +45,12 @@ def parse(argv=None):
     p.add_argument("--checkpoint", type=int, default=None, help="the checkpoint's step (default: the latest)")
     p.add_argument("--code", default=ROOT, help="the checkout whose scripts made the run (default: this one)")
     p.add_argument("--out", default=None, help="the scratch directory (default /tmp/probe-<run-name>-<step>)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (default 1, as reproduce runs them: more than the free cores slows it many times over)",
+    )
     return p.parse_args(argv)
 
 
@@ -65,6 +72,9 @@ def main(argv=None) -> str:
         sys.exit(f"error: {run_dir} has no {checkpoint}; its checkpoints: {', '.join(found) or 'none'}")
     if a.steps <= 0:
         sys.exit(f"error: --steps must be positive, got {a.steps}")
+    if a.threads <= 0:
+        sys.exit(f"error: --threads must be positive, got {a.threads}")
+    torch.set_num_threads(a.threads)
     out = os.path.abspath(a.out or f"/tmp/probe-{name}-{a.checkpoint}")
     shutil.rmtree(out, ignore_errors=True)
     os.makedirs(os.path.join(out, "runs", name))

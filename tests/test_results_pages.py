@@ -65,6 +65,7 @@ WINDOW = 50_000  # the last steps whose evaluations are averaged (ten evaluation
 MOVED = 0.01  # m: a forward attempt "moved the block" when phi_f (the block's position) ended this far from its start
 AT_LIMIT = 0.01  # m: the block is "at a limit" when its x or y lies this close to the end of its slide joint's range
 PERIOD = 100_000  # steps of a row of the start table: the training env's hard-reset horizon on FetchPush
+EXPLORATION_STEPS = (5_000, 10_000, 20_000, 50_000, 100_000, 500_000)  # rows of the exploration table
 
 
 def read_page(page: str) -> str:
@@ -180,6 +181,36 @@ def fetchpush_probes(probe_dir: str = os.path.join(ROOT, "figures", "fetchpush_e
     return "```text\n" + "\n".join(lines[:-1]) + "\n```"
 
 
+def fetchpush_exploration(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_eval")) -> str:
+    """How fast the forward agent's exploration narrowed, against the block contacts it had had by
+    then: at each of EXPLORATION_STEPS (and where the run's log ends), the forward agent's
+    temperature, policy entropy and mean Q (the last values logged up to that step, in
+    ``<run>.losses.csv``), and how many of its forward attempts so far ran and moved the block."""
+    from benchmarks.logs import read_eval_csv
+
+    rows = []
+    for name in FETCHPUSH_RUNS:
+        losses = read_eval_csv(os.path.join(eval_dir, name + ".losses.csv"))
+        a, _, forward, _, moved = attempt_columns(os.path.join(eval_dir, name + ".attempts.csv"))
+        logged = ~np.isnan(losses["forward_alpha"])
+        last = int(losses["step"][logged][-1])
+        for step in [s for s in EXPLORATION_STEPS if s < last] + [last]:
+            i = np.flatnonzero(logged & (losses["step"] <= step))[-1]
+            so_far = forward & (a["step"] <= step)
+            rows.append(
+                f"| `{name}` | {step:,} | {losses['forward_alpha'][i]:.4f} | {losses['forward_entropy'][i]:.2f} "
+                f"| {losses['forward_q_mean'][i]:.1f} | {int(so_far.sum()):,} | {int((so_far & moved).sum()):,} |"
+            )
+    return "\n".join(
+        [
+            "| run | step | forward α | forward policy entropy (nats) | forward mean Q "
+            "| forward attempts that ran, so far | of them moved the block > 1 cm |",
+            "|---|---|---|---|---|---|---|",
+            *rows,
+        ]
+    )
+
+
 def fetchpush_interim(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_eval")) -> str:
     """The FetchPush page's interim block: one line saying how far the runs' evaluations reach,
     then per run its evaluations and its attempts (attempts.csv: forward attempts that ran, i.e.
@@ -258,7 +289,13 @@ def test_generated_table_is_in_its_page(page, tmp_path, monkeypatch):
 
 def test_fetchpush_tables_are_the_committed_data():
     text = read_page(FETCHPUSH_PAGE)
-    for block in (fetchpush_interim(), fetchpush_starts(), fetchpush_probes(), fetchpush_2e5()):
+    for block in (
+        fetchpush_interim(),
+        fetchpush_starts(),
+        fetchpush_exploration(),
+        fetchpush_probes(),
+        fetchpush_2e5(),
+    ):
         assert block in text, (
             f"docs/{FETCHPUSH_PAGE} does not show what the committed csv files give; "
             f"python tests/test_results_pages.py --write updates it. Computed:\n{block}"
@@ -283,7 +320,12 @@ def write_fetchpush_page() -> None:
     """Replace the page's two computed blocks, each between its marker comments, with fresh ones."""
     path = os.path.join(DOCS, FETCHPUSH_PAGE)
     text = read_page(FETCHPUSH_PAGE)
-    blocks = [("interim", fetchpush_interim()), ("starts", fetchpush_starts()), ("probes", fetchpush_probes())]
+    blocks = [
+        ("interim", fetchpush_interim()),
+        ("starts", fetchpush_starts()),
+        ("exploration", fetchpush_exploration()),
+    ]
+    blocks += [("probes", fetchpush_probes())]
     for key, block in blocks + [("2e5", fetchpush_2e5())]:
         begin, end = f"<!-- computed: {key} -->", f"<!-- end: {key} -->"
         pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
@@ -299,4 +341,5 @@ if __name__ == "__main__":
     if "--write" in sys.argv[1:]:
         write_fetchpush_page()
     else:
-        print(fetchpush_interim(), fetchpush_starts(), fetchpush_probes(), fetchpush_2e5(), sep="\n\n")
+        blocks = (fetchpush_interim(), fetchpush_starts(), fetchpush_exploration(), fetchpush_probes(), fetchpush_2e5())
+        print(*blocks, sep="\n\n")
