@@ -83,6 +83,9 @@ def test_the_summary_says_how_far_apart_phi_f_and_phi_a_were_where_forward_attem
         "phi_a to phi_f at the end median 0.800, 10-90th percentile 0.600-1.040; 0 of 3 within 0.1; "
         "phi_a moved a median 0.500 from where it started"
     ) in "\n".join(probe_attempts.summary(ended, envs_reset_free.get_task("FetchPush")))
+    assert (  # where the gripper was: the median of each coordinate (here, 0.5 m higher at the end)
+        "phi_a, median of each coordinate, at the start [1.3, 0.75, 0.725], at the end [1.3, 0.75, 1.225]"
+    ) in "\n".join(probe_attempts.summary(ended, envs_reset_free.get_task("FetchPush")))
     tabletop = [record | dict(phi_f=[0.0, 0.0, 1.0, 1.0], phi_a=[0.0, 0.0, 0.0, 0.0], goal=[1.0, 1.0, 1.0, 1.0])]
     assert not any(
         "phi_a to phi_f" in line
