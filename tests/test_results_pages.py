@@ -58,8 +58,15 @@ PAGES = [
 ]
 
 FETCHPUSH_PAGE = "results/fetchpush.md"
-FETCHPUSH_RUNS = ("FetchPush__ibc__cpu__s1", "FetchPush__naive__cpu__s1", "FetchPush__oracle__cpu__s1")
-LABELS = dict(zip(FETCHPUSH_RUNS, ("IBC, seed 1", "naive RL, seed 1", "oracle RL, seed 1")))
+FETCHPUSH_RUNS = (
+    "FetchPush__ibc__cpu__s1",
+    "FetchPush__naive__cpu__s1",
+    "FetchPush__oracle__cpu__s1",
+    "FetchPush__ibc__cpu__s1__89a2b0",  # the diagnostic with --min-temperature 0.05
+)
+LABELS = dict(
+    zip(FETCHPUSH_RUNS, ("IBC, seed 1", "naive RL, seed 1", "oracle RL, seed 1", "IBC with α ≥ 0.05, seed 1"))
+)
 FETCHPUSH_2E5_RUNS = ("FetchPush__ibc__cpu__s1__30cd04", "FetchPush__ibc__cpu__s2__30cd04")
 WINDOW = 50_000  # the last steps whose evaluations are averaged (ten evaluations at the runs' 5000-step frequency)
 MOVED = 0.01  # m: a forward attempt "moved the block" when phi_f (the block's position) ended this far from its start
