@@ -188,6 +188,53 @@ def fetchpush_probes(probe_dir: str = os.path.join(ROOT, "figures", "fetchpush_e
     return "```text\n" + "\n".join(lines[:-1]) + "\n```"
 
 
+def fetchpush_pinned(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_eval")) -> str:
+    """Per PERIOD steps of each reset-free run (no hard reset inside one): how many attempts of each
+    agent moved the block more than MOVED, the longest stretch of steps in which no attempt moved it
+    (from the window's start or the end of an attempt that moved it to the start of the next one
+    that did, or to where the window or the log ends), and the share of the attempts inside that
+    stretch that started with the block within AT_LIMIT of a limit of its cage."""
+    import envs_reset_free
+
+    env = envs_reset_free.make_env("FetchPush")
+    low, high = env.core.env.block_box_world()[:, :2]
+    env.close()
+    rows = []
+    for name in FETCHPUSH_RUNS:
+        with open(os.path.join(eval_dir, name + ".run_config.json")) as f:
+            if json.load(f)["oracle"]:  # a true reset before every attempt: the block never stays put
+                continue
+        a, _, _, start, moved = attempt_columns(os.path.join(eval_dir, name + ".attempts.csv"))
+        at_limit = ((start[:, :2] < low + AT_LIMIT) | (start[:, :2] > high - AT_LIMIT)).any(axis=1)
+        began = a["step"] - a["length"]
+        for p in range(int((a["step"][-1] - 1) // PERIOD) + 1):
+            lo, hi = p * PERIOD, min((p + 1) * PERIOD, int(a["step"][-1]))
+            inside = (a["step"] > lo) & (a["step"] <= hi)
+            m = inside & moved
+            edges = [
+                lo,
+                *np.ravel(np.column_stack([began[m], a["step"][m]])),
+                hi,
+            ]  # still from edges[2k] to edges[2k+1]
+            gaps = [(edges[i + 1] - edges[i], edges[i], edges[i + 1]) for i in range(0, len(edges), 2)]
+            gap, since, until = max(gaps)
+            still = inside & (began >= since) & (a["step"] <= until)
+            rows.append(
+                f"| `{name}` | {lo // 1000}k-{(p + 1) * PERIOD // 1000}k | {int(inside.sum()):,} "
+                f"| {int((m & ~a['auxiliary']).sum()):,} | {int((m & a['auxiliary']).sum()):,} | {int(gap):,} "
+                f"| {share(at_limit, still)} of {int(still.sum()):,} |"
+            )
+    return "\n".join(
+        [
+            "| run | steps | attempts (both agents) | forward attempts that moved the block > 1 cm "
+            "| auxiliary attempts that moved it | the longest stretch no attempt moved it (steps) "
+            "| attempts in it that started with the block at a limit |",
+            "|---|---|---|---|---|---|---|",
+            *rows,
+        ]
+    )
+
+
 def fetchpush_exploration(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_eval")) -> str:
     """How fast the forward agent's exploration narrowed, against the block contacts it had had by
     then: at each of EXPLORATION_STEPS (and where the run's log ends), the forward agent's
@@ -294,15 +341,21 @@ def test_generated_table_is_in_its_page(page, tmp_path, monkeypatch):
     assert table.strip() in text, f"docs/{page} holds the lines of {figure}.md, but not as one block"
 
 
+def fetchpush_blocks() -> dict:
+    """The FetchPush page's computed blocks, by the name of their markers, in page order."""
+    return dict(
+        interim=fetchpush_interim(),
+        starts=fetchpush_starts(),
+        pinned=fetchpush_pinned(),
+        exploration=fetchpush_exploration(),
+        probes=fetchpush_probes(),
+        **{"2e5": fetchpush_2e5()},
+    )
+
+
 def test_fetchpush_tables_are_the_committed_data():
     text = read_page(FETCHPUSH_PAGE)
-    for block in (
-        fetchpush_interim(),
-        fetchpush_starts(),
-        fetchpush_exploration(),
-        fetchpush_probes(),
-        fetchpush_2e5(),
-    ):
+    for block in fetchpush_blocks().values():
         assert block in text, (
             f"docs/{FETCHPUSH_PAGE} does not show what the committed csv files give; "
             f"python tests/test_results_pages.py --write updates it. Computed:\n{block}"
@@ -324,16 +377,10 @@ def test_links_of_the_pages_resolve():
 
 
 def write_fetchpush_page() -> None:
-    """Replace the page's two computed blocks, each between its marker comments, with fresh ones."""
+    """Replace the page's computed blocks, each between its marker comments, with fresh ones."""
     path = os.path.join(DOCS, FETCHPUSH_PAGE)
     text = read_page(FETCHPUSH_PAGE)
-    blocks = [
-        ("interim", fetchpush_interim()),
-        ("starts", fetchpush_starts()),
-        ("exploration", fetchpush_exploration()),
-    ]
-    blocks += [("probes", fetchpush_probes())]
-    for key, block in blocks + [("2e5", fetchpush_2e5())]:
+    for key, block in fetchpush_blocks().items():
         begin, end = f"<!-- computed: {key} -->", f"<!-- end: {key} -->"
         pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
         if not pattern.search(text):
@@ -348,5 +395,4 @@ if __name__ == "__main__":
     if "--write" in sys.argv[1:]:
         write_fetchpush_page()
     else:
-        blocks = (fetchpush_interim(), fetchpush_starts(), fetchpush_exploration(), fetchpush_probes(), fetchpush_2e5())
-        print(*blocks, sep="\n\n")
+        print(*fetchpush_blocks().values(), sep="\n\n")
