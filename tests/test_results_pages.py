@@ -72,6 +72,9 @@ WINDOW = 50_000  # the last steps whose evaluations are averaged (ten evaluation
 MOVED = 0.01  # m: a forward attempt "moved the block" when phi_f (the block's position) ended this far from its start
 AT_LIMIT = 0.01  # m: the block is "at a limit" when its x or y lies this close to the end of its slide joint's range
 PERIOD = 100_000  # steps of a row of the start table: the training env's hard-reset horizon on FetchPush
+SOON = (
+    10_000  # steps: the first steps after a hard reset, where the pinned table counts the attempts that moved the block
+)
 EXPLORATION_STEPS = (5_000, 10_000, 20_000, 50_000, 100_000, 500_000)  # rows of the exploration table
 
 
@@ -190,10 +193,11 @@ def fetchpush_probes(probe_dir: str = os.path.join(ROOT, "figures", "fetchpush_e
 
 def fetchpush_pinned(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_eval")) -> str:
     """Per PERIOD steps of each reset-free run (no hard reset inside one): how many attempts of each
-    agent moved the block more than MOVED, the longest stretch of steps in which no attempt moved it
-    (from the window's start or the end of an attempt that moved it to the start of the next one
-    that did, or to where the window or the log ends), and the share of the attempts inside that
-    stretch that started with the block within AT_LIMIT of a limit of its cage."""
+    agent moved the block more than MOVED, how many of those ended in the window's first SOON steps,
+    the longest stretch of steps in which no attempt moved it (from the window's start or the end of
+    an attempt that moved it to the start of the next one that did, or to where the window or the
+    log ends), and the share of the attempts inside that stretch that started with the block within
+    AT_LIMIT of a limit of its cage."""
     import envs_reset_free
 
     env = envs_reset_free.make_env("FetchPush")
@@ -221,15 +225,17 @@ def fetchpush_pinned(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_ev
             still = inside & (began >= since) & (a["step"] <= until)
             rows.append(
                 f"| `{name}` | {lo // 1000}k-{(p + 1) * PERIOD // 1000}k | {int(inside.sum()):,} "
-                f"| {int((m & ~a['auxiliary']).sum()):,} | {int((m & a['auxiliary']).sum()):,} | {int(gap):,} "
+                f"| {int((m & ~a['auxiliary']).sum()):,} | {int((m & a['auxiliary']).sum()):,} "
+                f"| {int((m & (a['step'] <= lo + SOON)).sum()):,} | {int(gap):,} "
                 f"| {share(at_limit, still)} of {int(still.sum()):,} |"
             )
     return "\n".join(
         [
             "| run | steps | attempts (both agents) | forward attempts that moved the block > 1 cm "
-            "| auxiliary attempts that moved it | the longest stretch no attempt moved it (steps) "
+            "| auxiliary attempts that moved it | of all these, in the first 10k steps after the reset "
+            "| the longest stretch no attempt moved it (steps) "
             "| attempts in it that started with the block at a limit |",
-            "|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|",
             *rows,
         ]
     )
