@@ -18,8 +18,8 @@ last attempt, phi_f_end and phi_a_end at the state it ended in) and prints, per
 mode, the attempts by the distance from where they started to their goal, in units of the
 task's success threshold, and how many reached it; where phi_f and phi_a are as long as each other
 (points of one space: on Fetch the block and the gripper), how far apart they were where each
-forward attempt started and ended, how far phi_a went in between, and where it was (the median of
-each coordinate) at the start and the end.
+forward attempt started and ended and how far phi_a went in between; and where the forward
+attempts' phi_a was, the median of each coordinate, at the start (and the end).
 """
 
 from __future__ import annotations
@@ -185,11 +185,10 @@ def summary(records: list, task) -> list:
                 f"{np.percentile(gap, 10):.3f}-{np.percentile(gap, 90):.3f}; {(gap < near).sum()} of {len(gap)} "
                 f"within {near:g}; phi_a moved a median {np.median(went):.3f} from where it started"
             )
-            lines.append(
-                "forward attempts: phi_a, median of each coordinate, at the start "
-                f"{np.round(np.median([r['phi_a'] for r in ended], axis=0), 3).tolist()}, at the end "
-                f"{np.round(np.median([r['phi_a_end'] for r in ended], axis=0), 3).tolist()}"
-            )
+    if forward:  # where the agent (phi_a) was: the median of each coordinate, at the start (and the end)
+        ended = [r for r in forward if "phi_a_end" in r]
+        where = f"forward attempts: phi_a, median of each coordinate, at the start {median_point(forward, 'phi_a')}"
+        lines.append(where + (f", at the end {median_point(ended, 'phi_a_end')}" if ended else ""))
     if task.target_goals is not None:  # where forward attempts started and went, against the task's target list
         targets = np.array(task.target_goals)
 
@@ -214,6 +213,10 @@ def summary(records: list, task) -> list:
         for (start, goal, how), n in sorted(outcomes.items(), key=lambda kv: -kv[1]):
             lines.append(f"  from {start} to a goal at {goal}: {n} {how}")
     return lines
+
+
+def median_point(records: list, key: str) -> list:
+    return np.round(np.median([r[key] for r in records], axis=0), 3).tolist()
 
 
 if __name__ == "__main__":

@@ -79,6 +79,7 @@ def test_the_summary_says_how_far_apart_phi_f_and_phi_a_were_where_forward_attem
     )
     ended = [r | dict(phi_f_end=r["phi_f"], phi_a_end=np.add(r["phi_a"], [0, 0, 0.5]).tolist()) for r in records]
     assert "phi_a to phi_f at the end" not in "\n".join(lines)  # a probe that did not record ends says nothing
+    assert "phi_a, median of each coordinate, at the start [1.3, 0.75, 0.725]\n" in "\n".join(lines) + "\n"
     assert (
         "phi_a to phi_f at the end median 0.800, 10-90th percentile 0.600-1.040; 0 of 3 within 0.1; "
         "phi_a moved a median 0.500 from where it started"
