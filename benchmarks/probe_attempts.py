@@ -168,6 +168,7 @@ def summary(records: list, task) -> list:
                     f"  goal {lo}-{hi} thresholds from the start: {m.sum()} attempts, {ok[m].sum()} reached it"
                 )
     forward = [r for r in records if r["mode"] == "forward"]
+    ended = [r for r in forward if "phi_a_end" in r]  # probes written before ends were recorded have none
     if forward and len(task.phi_f) == len(task.phi_a):  # both maps name points of one space: how far apart
         gap = np.array([np.linalg.norm(np.subtract(r["phi_f"], r["phi_a"])) for r in forward])
         near = 2 * task.threshold_f
@@ -176,7 +177,6 @@ def summary(records: list, task) -> list:
             f"{np.median(gap):.3f}, 10-90th percentile {np.percentile(gap, 10):.3f}-{np.percentile(gap, 90):.3f}; "
             f"{(gap < near).sum()} of {len(gap)} within {near:g} (2 thresholds)"
         )
-        ended = [r for r in forward if "phi_a_end" in r]  # probes written before ends were recorded have none
         if ended:
             gap = np.array([np.linalg.norm(np.subtract(r["phi_f_end"], r["phi_a_end"])) for r in ended])
             went = np.array([np.linalg.norm(np.subtract(r["phi_a_end"], r["phi_a"])) for r in ended])
@@ -186,7 +186,6 @@ def summary(records: list, task) -> list:
                 f"within {near:g}; phi_a moved a median {np.median(went):.3f} from where it started"
             )
     if forward:  # where the agent (phi_a) was: the median of each coordinate, at the start (and the end)
-        ended = [r for r in forward if "phi_a_end" in r]
         where = f"forward attempts: phi_a, median of each coordinate, at the start {median_point(forward, 'phi_a')}"
         lines.append(where + (f", at the end {median_point(ended, 'phi_a_end')}" if ended else ""))
     if task.target_goals is not None:  # where forward attempts started and went, against the task's target list
