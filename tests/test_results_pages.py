@@ -131,6 +131,17 @@ def attempt_columns(path: str):
     return a, ran, ran & ~a["auxiliary"], start, np.linalg.norm(end - start, axis=1) > MOVED
 
 
+def at_a_limit(start: np.ndarray) -> np.ndarray:
+    """Per attempt, whether the block's start (x, y) lay within AT_LIMIT of an end of its slide
+    joints' ranges, read from the env (block_box_world)."""
+    import envs_reset_free
+
+    env = envs_reset_free.make_env("FetchPush")
+    low, high = env.core.env.block_box_world()[:, :2]
+    env.close()
+    return ((start[:, :2] < low + AT_LIMIT) | (start[:, :2] > high - AT_LIMIT)).any(axis=1)
+
+
 def share(of: np.ndarray, among: np.ndarray) -> str:
     """The percentage of the attempts ``among`` that are also ``of`` ("—" when there are none)."""
     return f"{100 * (of & among).sum() / among.sum():.1f} %" if among.any() else "—"
@@ -141,16 +152,12 @@ def fetchpush_starts(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_ev
     moved the block, how many started with the block at a limit of its cage (within AT_LIMIT of the
     end of an x or y slide joint's range, read from the env), and the mean forward distance of the
     curriculum updates (curriculum.jsonl: mean_j ||g_f,j - g*_j|| / max_goal_distance)."""
-    import envs_reset_free
     from run_bookkeeping import read_curriculum_log
 
-    env = envs_reset_free.make_env("FetchPush")
-    low, high = env.core.env.block_box_world()[:, :2]
-    env.close()
     rows = []
     for name in FETCHPUSH_RUNS:
         a, _, forward, start, moved = attempt_columns(os.path.join(eval_dir, name + ".attempts.csv"))
-        at_limit = ((start[:, :2] < low + AT_LIMIT) | (start[:, :2] > high - AT_LIMIT)).any(axis=1)
+        at_limit = at_a_limit(start)
         period = (a["step"] - 1) // PERIOD
         updates = read_curriculum_log(os.path.join(eval_dir, name + "_curriculum.jsonl"))
 
@@ -198,18 +205,14 @@ def fetchpush_pinned(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_ev
     an attempt that moved it to the start of the next one that did, or to where the window or the
     log ends), and the share of the attempts inside that stretch that started with the block within
     AT_LIMIT of a limit of its cage."""
-    import envs_reset_free
 
-    env = envs_reset_free.make_env("FetchPush")
-    low, high = env.core.env.block_box_world()[:, :2]
-    env.close()
     rows = []
     for name in FETCHPUSH_RUNS:
         with open(os.path.join(eval_dir, name + ".run_config.json")) as f:
             if json.load(f)["oracle"]:  # a true reset before every attempt: the block never stays put
                 continue
         a, _, _, start, moved = attempt_columns(os.path.join(eval_dir, name + ".attempts.csv"))
-        at_limit = ((start[:, :2] < low + AT_LIMIT) | (start[:, :2] > high - AT_LIMIT)).any(axis=1)
+        at_limit = at_a_limit(start)
         began = a["step"] - a["length"]
         for p in range(int((a["step"][-1] - 1) // PERIOD) + 1):
             lo, hi = p * PERIOD, min((p + 1) * PERIOD, int(a["step"][-1]))
