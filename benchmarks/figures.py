@@ -140,7 +140,9 @@ def plot(runs: list[Run], args: Args) -> None:
     curves = {r: read_eval_csv(log_path(r.name, args, "eval.csv")) for r in runs}
     curves = {r: c for r, c in curves.items() if c and metric in c}
     if not curves:
-        where = log_path("<run-name>", args, "eval.csv")
+        where = " or ".join(os.path.join(d, "<run-name>.csv") for d in args.from_dir or ()) or log_path(
+            "<run-name>", args, "eval.csv"
+        )
         print(
             f"error: no evaluations to plot: none of the {len(runs)} runs has {metric} rows in {where}; "
             "nothing written",
@@ -514,14 +516,15 @@ def plot_attempt_starts(runs: list[Run], args: Args, bins: int = 10) -> list:
         "\n## Where forward attempts start\n",
         "Per tenth of the budget, forward attempts by the step they ended: the share that started at ρ_0 "
         "(their start within the task's forward threshold of a ρ_0 goal), the median distance of their start "
-        "to the nearest ρ_0 goal (the task's goal units), and the share that reached their goal, of those that "
-        "started at ρ_0 and of the others (— where there is none).  Figure: "
+        "to the nearest ρ_0 goal (the task's goal units), and, of those that ran (not met at their first step), "
+        "the share that reached their goal, from ρ_0 and from elsewhere (— where there is none).  Figure: "
         f"`{args.figure}_starts.png`.\n",
     ]
     for k, (run, a) in enumerate(logs.items()):
         task = envs_reset_free.get_task(run.env_id)
         edges = [i * run.total_timesteps // bins for i in range(bins + 1)]
         forward = ~a["auxiliary"]
+        ran = ~(a["succeeded"] & (a["length"] == 1))  # as in the attempts table: met at the first step apart
         at_rho0 = a["start_to_rho0"] <= task.threshold_f
         boxes, cells = [], {key: [] for key in ("at", "median", "ok_at", "ok_away")}
         for low, high in zip(edges, edges[1:]):
@@ -533,7 +536,7 @@ def plot_attempt_starts(runs: list[Run], args: Args, bins: int = 10) -> list:
                 continue
             cells["at"].append(f"{(at_rho0 & inside).sum() / inside.sum():.2f}")
             cells["median"].append(f"{np.median(a['start_to_rho0'][inside]):.3f}")
-            for key, where in (("ok_at", inside & at_rho0), ("ok_away", inside & ~at_rho0)):
+            for key, where in (("ok_at", inside & ran & at_rho0), ("ok_away", inside & ran & ~at_rho0)):
                 cells[key].append(f"{a['succeeded'][where].mean():.2f} (n={where.sum()})" if where.any() else "—")
         ax = fig.add_subplot(n_rows, columns, k + 1)
         ax.boxplot(

@@ -87,10 +87,16 @@ TENSORBOARD_LOSSES = ".losses.csv"
 LOSS_SCALARS = tuple(f"{agent}_{k}" for agent in ("forward", "auxiliary") for k in ("alpha", "entropy", "q_mean"))
 
 
+def kept_dir(name: str, args: Args) -> str:
+    """The --from folder that holds run ``name``'s kept logs: the first with its ``<run-name>.csv`` (else
+    the first folder, where a missing log then reads as absent)."""
+    return next((d for d in args.from_dir if os.path.exists(os.path.join(d, name + ".csv"))), args.from_dir[0])
+
+
 def log_path(name: str, args: Args, log: str) -> str:
     """Where one of run ``name``'s logs (a key of KEPT_NAMES) is: in its directory, or the copy kept under --from."""
     if args.from_dir:
-        return os.path.join(args.from_dir, name + KEPT_NAMES[log])
+        return os.path.join(kept_dir(name, args), name + KEPT_NAMES[log])
     return os.path.join(args.runs_dir, name, log)
 
 
@@ -207,5 +213,5 @@ def curriculum_distances(run: Run, args: Args) -> dict:
             for k in ("forward_distance", "auxiliary_distance")
         }
     if args.from_dir:
-        return read_eval_csv(os.path.join(args.from_dir, run.name + TENSORBOARD_CURRICULUM))
+        return read_eval_csv(os.path.join(kept_dir(run.name, args), run.name + TENSORBOARD_CURRICULUM))
     return tensorboard_curriculum(os.path.join(args.runs_dir, run.name))

@@ -30,7 +30,7 @@ round-robin through CUDA_VISIBLE_DEVICES) and ``slurm`` (through submitit, an op
 dependency: ``pip install submitit``; one array job, requeued on preemption or time-out).
 
 ``--plot`` draws the runs that exist (benchmarks/figures.py): it reads the runs' logs (or, with
-``--from DIR``, the copies kept with the figures) and writes ``<figures-dir>/<figure>.png``, its
+``--from DIR [DIR ...]``, the copies kept with the figures) and writes ``<figures-dir>/<figure>.png``, its
 table ``<figure>.md`` and, where the logs allow, ``<figure>_curriculum.png`` and
 ``<figure>_starts.png``.  ``<figures-dir>`` is ``<runs-dir>/_figures`` unless given, so a plot of
 one's own runs never rewrites the project's committed ``figures/``; ``--figures-dir figures``
@@ -192,9 +192,10 @@ class Args:
     """print the commands and exit"""
     plot: bool = False
     """plot the runs that exist (no training)"""
-    from_dir: Annotated[Optional[str], tyro.conf.arg(name="from", metavar="DIR")] = None
+    from_dir: Annotated[Optional[tuple[str, ...]], tyro.conf.arg(name="from", metavar="DIR")] = None
     """--plot: read DIR/<run-name>.csv (the eval files kept with the figures, e.g. figures/ablation_eval)
-    instead of <runs-dir>/<run-name>/eval.csv"""
+    instead of <runs-dir>/<run-name>/eval.csv; with several folders, each run's logs come from the first
+    one that holds its <run-name>.csv (e.g. one figure drawn from two campaigns' committed logs)"""
     export: Annotated[Optional[str], tyro.conf.arg(metavar="DIR")] = None
     """copy each run's logs into DIR under the names --from reads (<run-name>.csv, .attempts.csv,
     .run_config.json, _curriculum.jsonl, or .curriculum.csv: the curriculum distances from tensorboard's
@@ -643,9 +644,10 @@ def sweep(args: Args):
     if args.from_dir is not None and not args.plot:
         print("error: --from is for --plot (the runs themselves always write under --runs-dir)", file=sys.stderr)
         sys.exit(2)
-    if args.from_dir is not None and not os.path.isdir(args.from_dir):
-        print(f"error: --from {args.from_dir}: no such directory", file=sys.stderr)
-        sys.exit(2)
+    for folder in args.from_dir or ():
+        if not os.path.isdir(folder):
+            print(f"error: --from {folder}: no such directory", file=sys.stderr)
+            sys.exit(2)
     if args.export is not None and args.plot:
         print("error: --export copies the runs' logs and --plot draws them: one at a time", file=sys.stderr)
         sys.exit(2)

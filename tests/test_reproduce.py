@@ -304,7 +304,7 @@ def test_the_attempts_table_gives_forward_success_and_the_auxiliary_share_per_te
         ["--figure", "earl", "--scale", "cpu", "--env-ids", "SawyerDoor", "--seeds", "1", "2", "3", "--dry-run"]
     )
     tenth = runs[0].total_timesteps // 10
-    args = reproduce.Args(from_dir=str(tmp_path))
+    args = reproduce.Args(from_dir=(str(tmp_path),))
 
     def write(run, rows, tail=""):
         text = "step,mode,succeeded,length\n" + "".join(f"{s},{m},{ok},{n}\n" for s, m, ok, n in rows) + tail
@@ -450,7 +450,7 @@ def test_export_takes_a_curriculum_log_over_tensorboard_and_drops_copies_of_logs
     (snapshot / f"{run.name}.run_config.json").write_text("{}")  # a log the run no longer has
     reproduce.main(grid + ["--runs-dir", str(tmp_path / "runs"), "--export", str(snapshot)])
     assert sorted(os.listdir(snapshot)) == [f"{run.name}{x}" for x in (".attempts.csv", ".csv", "_curriculum.jsonl")]
-    args = reproduce.Args(from_dir=str(snapshot))
+    args = reproduce.Args(from_dir=(str(snapshot),))
     c = logs.curriculum_distances(run, args)
     assert c["step"].tolist() == [100, 200]
     assert c["forward_distance"][0] == 0.4 and np.isnan(c["forward_distance"][1])
@@ -801,16 +801,18 @@ def test_the_start_figure_gives_where_forward_attempts_start_per_tenth_of_the_bu
     )
     tenth = runs[0].total_timesteps // 10
     threshold = envs_reset_free.get_task("SawyerDoor").threshold_f
-    args = reproduce.Args(figure="door-auxiliary", from_dir=str(tmp_path), figures_dir=str(tmp_path / "out"))
+    args = reproduce.Args(figure="door-auxiliary", from_dir=(str(tmp_path),), figures_dir=str(tmp_path / "out"))
     os.makedirs(args.figures_dir)
     header = "step,mode,succeeded,length," + ",".join(f"{e}_{i}" for e in ("start", "end") for i in range(3))
     # first tenth: two forward attempts from the shut door (one reached its goal), one from 0.2 away
-    # (reached), and an auxiliary attempt, which is no forward start; second tenth: one from 0.1 away
+    # (reached), one from 0.25 away met at its first step (a start, but not among those that ran), and an
+    # auxiliary attempt, which is no forward start; second tenth: one from 0.1 away
     rows = [
         (300, "forward", 0, 300, 0.0),
         (400, "auxiliary", 1, 100, 0.3),
         (700, "forward", 1, 300, threshold / 2),
         (900, "forward", 1, 200, 0.2),
+        (901, "forward", 1, 1, 0.25),
         (tenth + 5, "forward", 0, 300, 0.1),
     ]
     text = header + ",start_to_rho0\n" + "".join(f"{s},{m},{ok},{n}" + ",0" * 6 + f",{d}\n" for s, m, ok, n, d in rows)
@@ -822,9 +824,62 @@ def test_the_start_figure_gives_where_forward_attempts_start_per_tenth_of_the_bu
     table = lines[lines.index(f"\n### `{runs[0].name}`\n") + 1 :]
     rest = " — |" * 8
     assert table[2:] == [
-        "| forward starts at ρ_0 | 0.67 | 0.00 |" + rest,
-        f"| median distance to ρ_0 | {threshold / 2:.3f} | 0.100 |" + rest,  # of 0, threshold / 2, 0.2
+        "| forward starts at ρ_0 | 0.50 | 0.00 |" + rest,
+        f"| median distance to ρ_0 | {(threshold / 2 + 0.2) / 2:.3f} | 0.100 |"
+        + rest,  # of 0, threshold / 2, 0.2, 0.25
         "| reached the goal, from ρ_0 | 0.50 (n=2) | — |" + rest,
         "| reached the goal, from elsewhere | 1.00 (n=1) | 0.00 (n=1) |" + rest,
     ]
     assert figures.plot_attempt_starts(runs[1:], args) == []
+
+
+def test_several_from_folders_give_each_run_the_logs_of_the_first_that_holds_its_eval_csv(tmp_path, capsys):
+    ibc, naive = reproduce.main(
+        [
+            "--figure",
+            "earl",
+            "--scale",
+            "cpu",
+            "--env-ids",
+            "SawyerDoor",
+            "--variants",
+            "ibc",
+            "naive",
+            "--seeds",
+            "1",
+            "--dry-run",
+        ]
+    )
+    first, second = tmp_path / "first", tmp_path / "second"
+    for folder in (first, second):
+        folder.mkdir()
+    (second / f"{ibc.name}.csv").write_text("step,success_rate\n0,0.25\n")
+    (first / f"{naive.name}.csv").write_text("step,success_rate\n0,0.5\n")
+    (second / f"{naive.name}.csv").write_text("step,success_rate\n0,0.75\n")  # the first folder's copy wins
+    args = reproduce.Args(from_dir=(str(first), str(second)))
+    assert logs.log_path(ibc.name, args, "attempts.csv") == str(second / f"{ibc.name}.attempts.csv")
+    assert logs.log_path(naive.name, args, "eval.csv") == str(first / f"{naive.name}.csv")
+    capsys.readouterr()
+    reproduce.main(
+        [
+            "--figure",
+            "earl",
+            "--scale",
+            "cpu",
+            "--env-ids",
+            "SawyerDoor",
+            "--variants",
+            "ibc",
+            "naive",
+            "--seeds",
+            "1",
+            "--plot",
+        ]
+        + ["--from", str(first), str(second), "--figures-dir", str(tmp_path)]
+    )
+    table = (tmp_path / "earl.md").read_text()
+    assert f"| `{ibc.name}` | 0 |" in table and f"| `{naive.name}` | 0 |" in table
+    assert "0.50 (0)" in table and "0.25 (0)" in table and "0.75" not in table
+    with pytest.raises(SystemExit):
+        reproduce.main(["--figure", "earl", "--plot", "--from", str(first), str(tmp_path / "absent")])
+    assert f"--from {tmp_path / 'absent'}: no such directory" in capsys.readouterr().err
