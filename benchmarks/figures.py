@@ -20,7 +20,7 @@ import numpy as np
 
 import envs_reset_free
 import run_bookkeeping
-from benchmarks.logs import curriculum_distances, log_path, read_attempts_csv, read_eval_csv
+from benchmarks.logs import curriculum_distances, log_path, logs_named, read_attempts_csv, read_eval_csv
 
 if TYPE_CHECKING:  # the sweep's types, for the annotations only: the sweep imports this module
     from benchmarks.reproduce import Args, Run
@@ -140,9 +140,7 @@ def plot(runs: list[Run], args: Args) -> None:
     curves = {r: read_eval_csv(log_path(r.name, args, "eval.csv")) for r in runs}
     curves = {r: c for r, c in curves.items() if c and metric in c}
     if not curves:
-        where = " or ".join(os.path.join(d, "<run-name>.csv") for d in args.from_dir or ()) or log_path(
-            "<run-name>", args, "eval.csv"
-        )
+        where = logs_named(args, "eval.csv")
         print(
             f"error: no evaluations to plot: none of the {len(runs)} runs has {metric} rows in {where}; "
             "nothing written",
@@ -431,7 +429,7 @@ def plot_curriculum(runs: list[Run], args: Args) -> list:
             if records:
                 chosen[run.env_id, run.variant] = (run, records)
     if not chosen:
-        where = log_path("<run-name>", args, run_bookkeeping.CURRICULUM_LOG)
+        where = logs_named(args, run_bookkeeping.CURRICULUM_LOG)
         print(f"no curriculum figure: none of the {len(runs)} runs has a curriculum log in {where}", flush=True)
         return []
     columns = 4

@@ -100,6 +100,13 @@ def log_path(name: str, args: Args, log: str) -> str:
     return os.path.join(args.runs_dir, name, log)
 
 
+def logs_named(args: Args, log: str) -> str:
+    """Where a message says the runs' ``log`` is looked for: <runs-dir>/<run-name>/log, or each --from folder's copy."""
+    if args.from_dir:
+        return " or ".join(os.path.join(d, "<run-name>" + KEPT_NAMES[log]) for d in args.from_dir)
+    return os.path.join(args.runs_dir, "<run-name>", log)
+
+
 ATTEMPT_BASE = ("step", "mode", "succeeded", "length")  # attempts.csv's first columns; any further ones are numbers
 
 

@@ -880,6 +880,12 @@ def test_several_from_folders_give_each_run_the_logs_of_the_first_that_holds_its
     table = (tmp_path / "earl.md").read_text()
     assert f"| `{ibc.name}` | 0 |" in table and f"| `{naive.name}` | 0 |" in table
     assert "0.50 (0)" in table and "0.25 (0)" in table and "0.75" not in table
+    capsys.readouterr()
+    with pytest.raises(SystemExit):  # no run of this variant in either folder: the message names both
+        reproduce.main(
+            ["--figure", "earl", "--variants", "ibc-no-auxiliary", "--plot", "--from", str(first), str(second)]
+        )
+    assert f"in {first}/<run-name>.csv or {second}/<run-name>.csv;" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         reproduce.main(["--figure", "earl", "--plot", "--from", str(first), str(tmp_path / "absent")])
     assert f"--from {tmp_path / 'absent'}: no such directory" in capsys.readouterr().err
