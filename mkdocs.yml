@@ -74,3 +74,4 @@ nav:
       - Point-U-Maze, the study of c: results/c-study.md
       - SawyerDoor and Tabletop (EARL): results/earl.md
       - FetchPush: results/fetchpush.md
+      - SawyerDoor, the two ablations: results/door-ablations.md

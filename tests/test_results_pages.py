@@ -7,7 +7,8 @@
   from ``figures/fetchpush_eval/`` and ``figures/main_eval/``, and must appear in the page as computed.
 
 When the data changes, a test here fails until the page is updated.  ``python
-tests/test_results_pages.py`` prints the FetchPush blocks to paste (``--write`` puts them into the page).
+tests/test_results_pages.py`` prints the FetchPush blocks to paste (``--write`` puts them into the page, and
+redraws the figure of a page whose runs are still going and puts its table between the page's markers).
 """
 
 from __future__ import annotations
@@ -36,7 +37,15 @@ GENERATED = {
     ),
     "results/c-study.md": ("--figure c-study --scale cpu --seeds 1 2 3", "figures/c_study_eval"),
     "results/earl.md": ("--figure earl --scale cpu --seeds 1 2 3", "figures/earl_eval"),
+    # the door's two ablations (runs still going) beside IBC and naive RL of the EARL campaign
+    "results/door-ablations.md": (
+        "--figure door-auxiliary --scale cpu --seeds 1 2",
+        "figures/door_auxiliary_eval figures/earl_eval",
+    ),
 }
+# a page whose runs are still going holds its generated table between these markers, and --write
+# redraws its figure and puts the fresh table there
+GENERATED_BEGIN, GENERATED_END = "<!-- generated: {} -->", "<!-- end: {} -->"
 
 
 def redraw_command(page: str) -> str:
@@ -55,6 +64,7 @@ PAGES = [
     "results/c-study.md",
     "results/earl.md",
     "results/fetchpush.md",
+    "results/door-ablations.md",
 ]
 
 FETCHPUSH_PAGE = "results/fetchpush.md"
@@ -178,6 +188,64 @@ def fetchpush_starts(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_ev
             "| started with the block within 1 cm of a limit of its cage | moved it, of those at a limit "
             "| moved it, of those away from the limits | curriculum: forward distance |",
             "|---|---|---|---|---|---|---|---|---|",
+            *rows,
+        ]
+    )
+
+
+DOOR_PAGE = "results/door-ablations.md"
+DOOR_RUNS = ("SawyerDoor__ibc-no-bidirectional__cpu__s1", "SawyerDoor__ibc-no-auxiliary__cpu__s1")
+SHUT = 0.1  # m: the door is "shut" at an attempt's start when the handle lies this close to the closed target
+
+
+def door_starts(eval_dir: str = os.path.join(ROOT, "figures", "door_auxiliary_eval")) -> str:
+    """Per PERIOD steps of each door ablation run: its forward attempts, the share that started with the
+    door shut (the handle within SHUT of the closed target, the evaluation goal) and with it at rho_0
+    (open, within the forward threshold), the share met at their first step, and of those that ran from
+    a shut door, the share that reached their goal and the share after which it was still shut; then
+    the forward agent's share of the env steps (its updates: only the acting agent updates), and how
+    often the auxiliary attempts reached their goal and their mean length."""
+    import envs_reset_free
+
+    env = envs_reset_free.make_env("SawyerDoor")
+    closed = env.sample_eval_goal()
+    env.close()
+    task = envs_reset_free.get_task("SawyerDoor")
+    rows = []
+    for name in DOOR_RUNS:
+        path = os.path.join(eval_dir, name + ".attempts.csv")
+        if not os.path.exists(path):
+            continue
+        a, ran, forward, start, _ = attempt_columns(path)
+        end = np.stack([a[f"end_{i}"] for i in range(3)], axis=1)
+        shut, shut_after = (np.linalg.norm(x - closed, axis=1) <= SHUT for x in (start, end))
+        at_rho0 = a["start_to_rho0"] <= task.threshold_f
+        period, last = (a["step"] - 1) // PERIOD, int(a["step"].max())
+        for p in range(period.max() + 1):
+            inside = period == p
+            starts = inside & ~a["auxiliary"]
+            steps = a["length"][inside]
+            high = (p + 1) * PERIOD
+            until = f"{high // 1000}k" if last > high - task.attempt_length else f"{last:,} (so far)"
+            rows.append(
+                f"| `{name}` | {p * PERIOD // 1000}k-{until} | {int(starts.sum()):,} "
+                f"| {share(shut, starts)} | {share(at_rho0, starts)} | {share(~ran, starts)} "
+                f"| {share(a['succeeded'], forward & inside & shut)} | {share(shut_after, forward & inside & shut)} "
+                f"| {steps[~a['auxiliary'][inside]].sum() / steps.sum():.2f} "
+                f"| {share(a['succeeded'], inside & a['auxiliary'])} "
+                + (
+                    f"| {a['length'][inside & a['auxiliary']].mean():.0f} |"
+                    if (inside & a["auxiliary"]).any()
+                    else "| — |"
+                )
+            )
+    return "\n".join(
+        [
+            "| run | steps | forward attempts | door shut at the start | door open (at ρ_0) at the start "
+            "| met at their first step | reached their goal, of those that ran from a shut door "
+            "| door still shut at their end, of those | forward agent's share of the env steps "
+            "| auxiliary attempts that reached their goal | their mean length (steps) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
             *rows,
         ]
     )
@@ -342,7 +410,7 @@ def test_generated_table_is_in_its_page(page, tmp_path, monkeypatch):
     text = read_page(page)
     assert redraw_command(page) in text, f"docs/{page} does not show the command that redraws its figure"
     monkeypatch.chdir(ROOT)  # --from is relative to the repository, as the pages write it
-    reproduce.main([*options.split(), "--plot", "--from", folder, "--figures-dir", str(tmp_path)])
+    reproduce.main([*options.split(), "--plot", "--from", *folder.split(), "--figures-dir", str(tmp_path)])
     table = demoted((tmp_path / f"{figure}.md").read_text(encoding="utf-8"))
     lines = set(text.splitlines())
     missing = [line for line in table.splitlines() if line and line not in lines]
@@ -359,6 +427,14 @@ def fetchpush_blocks() -> dict:
         exploration=fetchpush_exploration(),
         probes=fetchpush_probes(),
         **{"2e5": fetchpush_2e5()},
+    )
+
+
+def test_door_tables_are_the_committed_data():
+    block = door_starts()
+    assert block in read_page(DOOR_PAGE), (
+        f"docs/{DOOR_PAGE} does not show what the committed csv files give; "
+        f"python tests/test_results_pages.py --write updates it. Computed:\n{block}"
     )
 
 
@@ -385,23 +461,40 @@ def test_links_of_the_pages_resolve():
     assert not bad, "\n".join(bad)
 
 
-def write_fetchpush_page() -> None:
-    """Replace the page's computed blocks, each between its marker comments, with fresh ones."""
-    path = os.path.join(DOCS, FETCHPUSH_PAGE)
-    text = read_page(FETCHPUSH_PAGE)
+def replace_block(page: str, begin: str, end: str, block: str) -> None:
+    """Put ``block`` between the marker comments ``begin`` and ``end`` of docs/<page>."""
+    text = read_page(page)
+    pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
+    if not pattern.search(text):
+        raise SystemExit(f"docs/{page} has no {begin} ... {end} block")
+    with open(os.path.join(DOCS, page), "w", encoding="utf-8") as f:
+        f.write(pattern.sub(lambda _: f"{begin}\n\n{block}\n\n{end}", text))
+
+
+def write_pages() -> None:
+    """Replace the FetchPush page's computed blocks with fresh ones, and redraw the figure of each page
+    whose generated table sits between markers (into figures/) and put its table there."""
+    from benchmarks import reproduce
+
     for key, block in fetchpush_blocks().items():
-        begin, end = f"<!-- computed: {key} -->", f"<!-- end: {key} -->"
-        pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.S)
-        if not pattern.search(text):
-            raise SystemExit(f"docs/{FETCHPUSH_PAGE} has no {begin} ... {end} block")
-        text = pattern.sub(lambda _: f"{begin}\n\n{block}\n\n{end}", text)
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(text)
+        replace_block(FETCHPUSH_PAGE, f"<!-- computed: {key} -->", f"<!-- end: {key} -->", block)
     print(f"updated docs/{FETCHPUSH_PAGE}")
+    replace_block(DOOR_PAGE, "<!-- computed: starts -->", "<!-- end: starts -->", door_starts())
+    print(f"updated docs/{DOOR_PAGE}")
+    for page, (options, folder) in GENERATED.items():
+        figure = options.split()[1]
+        begin, end = GENERATED_BEGIN.format(figure), GENERATED_END.format(figure)
+        if begin not in read_page(page):
+            continue
+        os.chdir(ROOT)  # --from is relative to the repository, as the pages write it
+        reproduce.main([*options.split(), "--plot", "--from", *folder.split(), "--figures-dir", "figures"])
+        with open(os.path.join(ROOT, "figures", f"{figure}.md"), encoding="utf-8") as f:
+            replace_block(page, begin, end, demoted(f.read()).strip())
+        print(f"updated docs/{page}")
 
 
 if __name__ == "__main__":
     if "--write" in sys.argv[1:]:
-        write_fetchpush_page()
+        write_pages()
     else:
         print(*fetchpush_blocks().values(), sep="\n\n")
