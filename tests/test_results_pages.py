@@ -204,7 +204,8 @@ def door_starts(eval_dir: str = os.path.join(ROOT, "figures", "door_auxiliary_ev
     (open, within the forward threshold), the share met at their first step, and of those that ran from
     a shut door, the share that reached their goal and the share after which it was still shut; then
     the forward agent's share of the env steps (its updates: only the acting agent updates), and how
-    often the auxiliary attempts reached their goal and their mean length."""
+    often the auxiliary attempts reached their goal or moved the handle more than MOVED, and their
+    mean length."""
     import envs_reset_free
 
     env = envs_reset_free.make_env("SawyerDoor")
@@ -216,7 +217,7 @@ def door_starts(eval_dir: str = os.path.join(ROOT, "figures", "door_auxiliary_ev
         path = os.path.join(eval_dir, name + ".attempts.csv")
         if not os.path.exists(path):
             continue
-        a, ran, forward, start, _ = attempt_columns(path)
+        a, ran, forward, start, moved = attempt_columns(path)
         end = np.stack([a[f"end_{i}"] for i in range(3)], axis=1)
         shut, shut_after = (np.linalg.norm(x - closed, axis=1) <= SHUT for x in (start, end))
         at_rho0 = a["start_to_rho0"] <= task.threshold_f
@@ -232,7 +233,7 @@ def door_starts(eval_dir: str = os.path.join(ROOT, "figures", "door_auxiliary_ev
                 f"| {share(shut, starts)} | {share(at_rho0, starts)} | {share(~ran, starts)} "
                 f"| {share(a['succeeded'], forward & inside & shut)} | {share(shut_after, forward & inside & shut)} "
                 f"| {steps[~a['auxiliary'][inside]].sum() / steps.sum():.2f} "
-                f"| {share(a['succeeded'], inside & a['auxiliary'])} "
+                f"| {share(a['succeeded'], inside & a['auxiliary'])} | {share(moved, inside & a['auxiliary'])} "
                 + (
                     f"| {a['length'][inside & a['auxiliary']].mean():.0f} |"
                     if (inside & a["auxiliary"]).any()
@@ -244,8 +245,8 @@ def door_starts(eval_dir: str = os.path.join(ROOT, "figures", "door_auxiliary_ev
             "| run | steps | forward attempts | door shut at the start | door open (at ρ_0) at the start "
             "| met at their first step | reached their goal, of those that ran from a shut door "
             "| door still shut at their end, of those | forward agent's share of the env steps "
-            "| auxiliary attempts that reached their goal | their mean length (steps) |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
+            "| auxiliary attempts that reached their goal | moved the handle > 1 cm | their mean length (steps) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
             *rows,
         ]
     )
