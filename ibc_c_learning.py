@@ -681,22 +681,25 @@ def target_pairs(task, k, seed):
 class TaskGoals:
     """The goal source without the bidirectional curriculum (IBC w/o bidirectional, naive RL):
     forward goals from ``forward_goal`` (the training env's goals, or the evaluation goals with
-    --task-goals eval), auxiliary goals phi_a of a rho_0,tar state."""
+    --task-goals eval), auxiliary goals phi_a of a rho_0 state, i.e. of one of the reset
+    observations T* is built from, without T*'s noise: a place the system starts from, so one the
+    auxiliary agent can bring it back to (T*'s noise can put a goal out of reach: on the door, half
+    of it lies beyond the hand's y range, whose end the hand starts at)."""
 
     def __init__(self, task, forward_goal, initial_observations, rng):
         self.task, self.forward_goal, self.rng = task, forward_goal, rng
-        self.target_inits = task.noisy_initial_states(initial_observations, rng)
+        self.initial_goals = task.phi_a_of(np.asarray(initial_observations))
 
-    def state(self) -> dict:
-        return {"target_inits": self.target_inits}
+    def state(self) -> dict:  # nothing changes during a run: the goals are rebuilt from the seed
+        return {}
 
     def load_state(self, state: dict) -> None:
-        self.target_inits = state["target_inits"]
+        pass
 
     def sample(self, mode):
         if mode == "forward":
             return self.forward_goal()
-        return self.task.phi_a_of(self.target_inits[self.rng.integers(len(self.target_inits))])
+        return self.initial_goals[self.rng.integers(len(self.initial_goals))]
 
 
 def draw_goal(task, goals, mode, obs, goal_draws, task_goal):

@@ -48,8 +48,9 @@ RUNS = "runs"  # every run lives in runs/<run name>/ under the working directory
 # What a checkpoint holds changes with the scripts; run_config.json records the layout a run's
 # checkpoints have, so a run checkpointed by another layout is refused up front, not half-loaded.
 # Format 5: attempts.csv gained the start/end columns (an older run's rows would not fit its header);
-# 6: the loop's state is kept by field name.
-CHECKPOINT_FORMAT = 6
+# 6: the loop's state is kept by field name; 7: without the curriculum, the auxiliary goals are
+# rho_0 states' phi_a without T*'s noise (that goal source keeps no state).
+CHECKPOINT_FORMAT = 7
 
 
 @dataclass

@@ -465,3 +465,19 @@ def test_critic_many_actions_matches_per_action_calls():
         ibc_sac_continuous.q_values_for_many_actions(critic, x, acts),
         torch.stack([critic(x, acts[m]) for m in range(4)], 1),
     )
+
+
+@pytest.mark.parametrize("script", [ibc_sac_continuous, ibc_c_learning], ids=["sac", "c_learning"])
+def test_without_the_curriculum_the_auxiliary_goals_are_where_the_resets_put_the_hand(script):
+    """IBC w/o bidirectional's auxiliary goals are phi_a of the reset observations themselves: on the
+    door T*'s noise would put many of them beyond the hand's y range, which the hand starts at the end
+    of, so the auxiliary agent could not bring the hand back there."""
+    task = envs_reset_free.get_task("SawyerDoor")
+    init_obs, _, _ = script.target_pairs(task, 50, seed=1)
+    goals = script.TaskGoals(task, lambda: None, init_obs, np.random.default_rng(0))
+    drawn = np.array([goals.sample("auxiliary") for _ in range(100)])
+    starts = task.phi_a_of(init_obs)
+    assert all(np.isclose(starts, g).all(axis=1).any() for g in drawn)  # each one a reset's hand position
+    y_low = envs_reset_free._DOOR_HAND_BOX[1][0]
+    noisy = task.phi_a_of(task.noisy_initial_states(init_obs, np.random.default_rng(1)))
+    assert (noisy[:, 1] < y_low).sum() >= 10 and (drawn[:, 1] >= y_low).all()
