@@ -207,6 +207,7 @@ def door_starts(eval_dir: str = os.path.join(ROOT, "figures", "door_auxiliary_ev
     often the auxiliary attempts reached their goal or moved the handle more than MOVED, and their
     mean length."""
     import envs_reset_free
+    from benchmarks.logs import read_attempts_csv
 
     env = envs_reset_free.make_env("SawyerDoor")
     closed = env.sample_eval_goal()
@@ -215,7 +216,7 @@ def door_starts(eval_dir: str = os.path.join(ROOT, "figures", "door_auxiliary_ev
     rows = []
     for name in DOOR_RUNS:
         path = os.path.join(eval_dir, name + ".attempts.csv")
-        if not os.path.exists(path):
+        if not os.path.exists(path) or not read_attempts_csv(path):  # not started, or no attempt ended yet
             continue
         a, ran, forward, start, moved = attempt_columns(path)
         end = np.stack([a[f"end_{i}"] for i in range(3)], axis=1)
