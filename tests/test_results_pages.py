@@ -37,6 +37,10 @@ GENERATED = {
     ),
     "results/c-study.md": ("--figure c-study --scale cpu --seeds 1 2 3", "figures/c_study_eval"),
     "results/earl.md": ("--figure earl --scale cpu --seeds 1 2 3", "figures/earl_eval"),
+    "results/fetchpush.md": (
+        "--figure fetchpush --scale cpu --variants ibc naive oracle --seeds 1",
+        "figures/fetchpush_eval",
+    ),
     # the door's two ablations (runs still going) beside IBC and naive RL of the EARL campaign
     "results/door-ablations.md": (
         "--figure door-auxiliary --scale cpu --seeds 1 2",
@@ -345,13 +349,13 @@ def fetchpush_exploration(eval_dir: str = os.path.join(ROOT, "figures", "fetchpu
 
 
 def fetchpush_interim(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_eval")) -> str:
-    """The FetchPush page's interim block: one line saying how far the runs' evaluations reach,
+    """The FetchPush page's first block: one line saying how far the runs' evaluations reach,
     then per run its evaluations and its attempts (attempts.csv: forward attempts that ran, i.e.
     not met at their first step; of those, how many reached their goal and how many moved the block
     more than MOVED; the auxiliary agent's share of the attempts that ran)."""
     from benchmarks.logs import read_eval_csv
 
-    rows, reach = [], []
+    rows, reach, finished = [], [], []
     for name in FETCHPUSH_RUNS:
         e = read_eval_csv(os.path.join(eval_dir, name + ".csv"))
         a, ran, forward, _, moved = attempt_columns(os.path.join(eval_dir, name + ".attempts.csv"))
@@ -366,9 +370,10 @@ def fetchpush_interim(eval_dir: str = os.path.join(ROOT, "figures", "fetchpush_e
         with open(os.path.join(eval_dir, name + ".run_config.json")) as f:
             budget = json.load(f)["total_timesteps"]
         reach.append(f"{int(e['step'][-1]):,} of {budget:,} steps ({LABELS[name]})")
+        finished.append(int(e["step"][-1]) >= budget)
     return "\n".join(
         [
-            f"Interim: evaluations to {', '.join(reach)}.",
+            ("Evaluations" if all(finished) else "Interim: evaluations") + f" to {', '.join(reach)}.",
             "",
             "| run | evaluations to | eval success, mean of the last 50k steps | best eval (step; its floor) | D(A) "
             "| evals equal to the share of episodes whose goal is met at the start | attempts to "
