@@ -834,22 +834,8 @@ def test_the_start_figure_gives_where_forward_attempts_start_per_tenth_of_the_bu
 
 
 def test_several_from_folders_give_each_run_the_logs_of_the_first_that_holds_its_eval_csv(tmp_path, capsys):
-    ibc, naive = reproduce.main(
-        [
-            "--figure",
-            "earl",
-            "--scale",
-            "cpu",
-            "--env-ids",
-            "SawyerDoor",
-            "--variants",
-            "ibc",
-            "naive",
-            "--seeds",
-            "1",
-            "--dry-run",
-        ]
-    )
+    grid = "--figure earl --scale cpu --env-ids SawyerDoor --variants ibc naive --seeds 1".split()
+    ibc, naive = reproduce.main(grid + ["--dry-run"])
     first, second = tmp_path / "first", tmp_path / "second"
     for folder in (first, second):
         folder.mkdir()
@@ -860,23 +846,7 @@ def test_several_from_folders_give_each_run_the_logs_of_the_first_that_holds_its
     assert logs.log_path(ibc.name, args, "attempts.csv") == str(second / f"{ibc.name}.attempts.csv")
     assert logs.log_path(naive.name, args, "eval.csv") == str(first / f"{naive.name}.csv")
     capsys.readouterr()
-    reproduce.main(
-        [
-            "--figure",
-            "earl",
-            "--scale",
-            "cpu",
-            "--env-ids",
-            "SawyerDoor",
-            "--variants",
-            "ibc",
-            "naive",
-            "--seeds",
-            "1",
-            "--plot",
-        ]
-        + ["--from", str(first), str(second), "--figures-dir", str(tmp_path)]
-    )
+    reproduce.main(grid + ["--plot", "--from", str(first), str(second), "--figures-dir", str(tmp_path)])
     table = (tmp_path / "earl.md").read_text()
     assert f"| `{ibc.name}` | 0 |" in table and f"| `{naive.name}` | 0 |" in table
     assert "0.50 (0)" in table and "0.25 (0)" in table and "0.75" not in table
