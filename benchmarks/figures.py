@@ -318,9 +318,14 @@ CURRICULUM_ROWS = (
 )
 
 
+def met_at_first_step(a: dict) -> np.ndarray:
+    """Per attempt of an attempts log ``a``: a forward attempt that succeeded after one step."""
+    return a["succeeded"] & (a["length"] == 1) & ~a["auxiliary"]
+
+
 def attempt_cells(a: dict, inside: np.ndarray) -> list:
     """The four ATTEMPT_ROWS values of the attempts ``inside`` (a mask over the arrays of ``a``)."""
-    once = a["succeeded"] & (a["length"] == 1) & ~a["auxiliary"]
+    once = met_at_first_step(a)
     ran = inside & ~once
     forward = inside & ~a["auxiliary"]
 
@@ -522,7 +527,7 @@ def plot_attempt_starts(runs: list[Run], args: Args, bins: int = 10) -> list:
         task = envs_reset_free.get_task(run.env_id)
         edges = [i * run.total_timesteps // bins for i in range(bins + 1)]
         forward = ~a["auxiliary"]
-        ran = ~(a["succeeded"] & (a["length"] == 1))  # as in the attempts table: met at the first step apart
+        ran = ~met_at_first_step(a)  # as in the attempts table
         at_rho0 = a["start_to_rho0"] <= task.threshold_f
         boxes, cells = [], {key: [] for key in ("at", "median", "ok_at", "ok_away")}
         for low, high in zip(edges, edges[1:]):
