@@ -192,7 +192,7 @@ class Args:
     """print the commands and exit"""
     plot: bool = False
     """plot the runs that exist (no training)"""
-    from_dir: Annotated[Optional[tuple[str, ...]], tyro.conf.arg(name="from", metavar="DIR")] = None
+    from_dir: Annotated[Optional[tuple[str, ...]], tyro.conf.arg(name="from", metavar="DIR [DIR ...]")] = None
     """--plot: read DIR/<run-name>.csv (the eval files kept with the figures, e.g. figures/ablation_eval)
     instead of <runs-dir>/<run-name>/eval.csv; with several folders, each run's logs come from the first
     one that holds its <run-name>.csv (e.g. one figure drawn from two campaigns' committed logs)"""
