@@ -76,6 +76,17 @@ def run_script(script, args, cwd, timeout=300):
     )
 
 
+def run_main(module, args, cwd, monkeypatch, capsys):
+    """A script's main() with these flags, in this test process, from ``cwd``: what
+    ``python <script> <args>`` runs, less the new interpreter's few seconds of imports (torch's
+    among them), which the smoke runs of every env would pay some twenty times over. Returns what
+    it printed. The subprocess tests (run_script) keep the command line as users type it."""
+    monkeypatch.chdir(cwd)
+    capsys.readouterr()
+    module.main(args)
+    return capsys.readouterr().out
+
+
 def read_events(cwd):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 

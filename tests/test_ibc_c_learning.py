@@ -1,17 +1,17 @@
-"""ibc_c_learning.py: smoke runs on every env (with and without the curriculum) and units."""
+"""ibc_c_learning.py: smoke runs on every env (with and without the curriculum, through main() in
+the test process) and units."""
 
 import math
 
 import numpy as np
 import pytest
 import torch
-from helpers import TINY, read_events, read_scalars, run_script
+from helpers import TINY, read_events, read_scalars, run_main
 
 import envs_reset_free
 import ibc_c_learning
 import ibc_sac_continuous
 
-SCRIPT = "ibc_c_learning.py"
 SHORT = TINY + ["--total-timesteps", "400"]  # later flags win
 TAGS = {
     "eval/success_rate",
@@ -35,12 +35,11 @@ CURRICULUM_TAGS = {
 @pytest.mark.slow
 @pytest.mark.parametrize("curriculum", [False, True])
 @pytest.mark.parametrize("env_id", envs_reset_free.ALL_ENV_IDS)
-def test_smoke_every_env(tmp_path, env_id, curriculum):
+def test_smoke_every_env(tmp_path, env_id, curriculum, monkeypatch, capsys):
     # 200-step door attempts: the forward buffer fills at step 200, its next attempt starts at 400
     long_attempts = envs_reset_free.TASKS[env_id].attempt_length > 100
     flags = (TINY if long_attempts else SHORT) + ["--env-id", env_id] + (["--curriculum"] if curriculum else [])
-    res = run_script(SCRIPT, flags, cwd=tmp_path)
-    assert res.returncode == 0, res.stderr[-3000:]
+    run_main(ibc_c_learning, flags, tmp_path, monkeypatch, capsys)
     scalars, images, _ = read_events(tmp_path)
     assert TAGS <= set(scalars), TAGS - set(scalars)
     assert [s for s, _ in scalars["eval/success_rate"]] == ([0, 200, 400, 600] if long_attempts else [0, 200, 400])
@@ -195,9 +194,9 @@ def test_classifier_many_actions_matches_per_action_calls():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("env_id", ["FetchReach", "TabletopManipulation"])
-def test_smoke_task_goal_space(tmp_path, env_id):
-    res = run_script(SCRIPT, SHORT + ["--env-id", env_id, "--goal-space", "task", "--curriculum"], cwd=tmp_path)
-    assert res.returncode == 0, res.stderr[-3000:]
+def test_smoke_task_goal_space(tmp_path, env_id, monkeypatch, capsys):
+    flags = SHORT + ["--env-id", env_id, "--goal-space", "task", "--curriculum"]
+    run_main(ibc_c_learning, flags, tmp_path, monkeypatch, capsys)
     scalars, _, _ = read_events(tmp_path)
     assert TAGS <= set(scalars)
 

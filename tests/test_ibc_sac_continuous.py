@@ -1,4 +1,5 @@
-"""ibc_sac_continuous.py: subprocess smoke runs (CleanRL style) and unit tests of its pieces."""
+"""ibc_sac_continuous.py: smoke runs (of every env and variant through main() in the test process;
+as a subprocess, the command line users type, CleanRL style) and unit tests of its pieces."""
 
 import glob
 import math
@@ -7,7 +8,7 @@ import os
 import numpy as np
 import pytest
 import torch
-from helpers import TINY, read_attempts, read_events, read_scalars, run_script, without_curriculum_flags
+from helpers import TINY, read_attempts, read_events, read_scalars, run_main, run_script, without_curriculum_flags
 
 import envs_reset_free
 import ibc_c_learning
@@ -33,10 +34,15 @@ CURRICULUM_TAGS = {
 }
 
 
-def check_run(tmp_path, extra, curriculum=True, auxiliary=True):
+def check_run(tmp_path, extra, curriculum=True, auxiliary=True, in_process=None):
+    """A tiny run and what it logs; in_process=(monkeypatch, capsys) runs main() in this process."""
     base = without_curriculum_flags(TINY) if "--oracle" in extra else TINY
-    res = run_script(SCRIPT, base + extra, cwd=tmp_path)
-    assert res.returncode == 0, res.stderr[-3000:]
+    if in_process:
+        out = run_main(ibc_sac_continuous, base + extra, tmp_path, *in_process)
+    else:
+        res = run_script(SCRIPT, base + extra, cwd=tmp_path)
+        assert res.returncode == 0, res.stderr[-3000:]
+        out = res.stdout
     scalars, images, _ = read_events(tmp_path)
     missing = BASE_TAGS - set(scalars)
     assert not missing, missing
@@ -55,19 +61,20 @@ def check_run(tmp_path, extra, curriculum=True, auxiliary=True):
     elif not auxiliary:
         assert not any(t.startswith("losses/auxiliary") for t in scalars)
         assert all(v == 0.0 for _, v in scalars["charts/auxiliary_episode_ratio"])
-    assert "[eval] step       600" in res.stdout
-    return res, scalars
+    assert "[eval] step       600" in out
+    return out, scalars
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("env_id", envs_reset_free.ALL_ENV_IDS)
-def test_smoke_every_env(tmp_path, env_id):
+def test_smoke_every_env(tmp_path, env_id, monkeypatch, capsys):
     # an auxiliary buffer fills only once its first attempt ends: with 200-step door attempts
     # the auxiliary agent of a 600-step run never gets to update
     check_run(
         tmp_path,
         ["--env-id", env_id],
         auxiliary=True if envs_reset_free.TASKS[env_id].attempt_length > 100 else "updated",
+        in_process=(monkeypatch, capsys),
     )
 
 
@@ -82,13 +89,14 @@ def test_smoke_every_env(tmp_path, env_id):
     ],
 )
 @pytest.mark.slow
-def test_smoke_variants(tmp_path, extra, curriculum, auxiliary):
+def test_smoke_variants(tmp_path, extra, curriculum, auxiliary, monkeypatch, capsys):
     # the oracle is episodic: it never updates the curriculum
     check_run(
         tmp_path,
         ["--env-id", "TabletopManipulation"] + extra,
         curriculum=curriculum and "--oracle" not in extra,
         auxiliary=auxiliary,
+        in_process=(monkeypatch, capsys),
     )
 
 
