@@ -1,7 +1,9 @@
 import glob
 import os
+import signal
 import subprocess
 import sys
+import threading
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = [
@@ -76,6 +78,10 @@ def run_script(script, args, cwd, timeout=300):
     )
 
 
+# the signals a run catches while it goes (run_bookkeeping.StopSignals), and gives back after
+HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGUSR1, signal.SIGUSR2)
+
+
 def run_main(module, args, cwd, monkeypatch, capsys):
     """A script's main() with these flags, in this test process, from ``cwd``: what
     ``python <script> <args>`` runs, less the new interpreter's few seconds of imports (torch's
@@ -83,7 +89,9 @@ def run_main(module, args, cwd, monkeypatch, capsys):
     it printed. The subprocess tests (run_script) keep the command line as users type it."""
     monkeypatch.chdir(cwd)
     capsys.readouterr()
+    before = [signal.getsignal(s) for s in HANDLED_SIGNALS], threading.excepthook
     module.main(args)
+    assert ([signal.getsignal(s) for s in HANDLED_SIGNALS], threading.excepthook) == before, "main() left a handler"
     return capsys.readouterr().out
 
 

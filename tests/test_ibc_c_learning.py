@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from helpers import TINY, read_events, read_scalars, run_main
+from helpers import TINY, read_events, read_scalars, run_main, run_script
 
 import envs_reset_free
 import ibc_c_learning
@@ -48,6 +48,17 @@ def test_smoke_every_env(tmp_path, env_id, curriculum, monkeypatch, capsys):
         assert CURRICULUM_TAGS <= set(scalars) and "curriculum/goals" in images
     else:
         assert not CURRICULUM_TAGS & set(scalars)
+
+
+@pytest.mark.slow
+def test_the_command_line_trains(tmp_path):
+    # the smoke runs above call main() in the test process; this one is `python ibc_c_learning.py`
+    flags = SHORT + ["--env-id", "PointUMaze", "--curriculum"]
+    res = run_script("ibc_c_learning.py", flags, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "[eval] step       400" in res.stdout and "done: runs/" in res.stdout
+    scalars, images, _ = read_events(tmp_path)
+    assert TAGS | CURRICULUM_TAGS <= set(scalars) and "curriculum/goals" in images
 
 
 def test_critic_loss_equals_the_formula_on_a_hand_computed_batch():
