@@ -85,7 +85,7 @@ HANDLED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGUSR1,
 def run_main(module, args, cwd, monkeypatch, capsys):
     """A script's main() with these flags, in this test process, from ``cwd``: what
     ``python <script> <args>`` runs, less the new interpreter's few seconds of imports (torch's
-    among them), which the smoke runs of every env would pay some twenty times over. Returns what
+    among them), which the smoke runs of every env and variant would pay 28 times over. Returns what
     it printed. The subprocess tests (run_script) keep the command line as users type it."""
     monkeypatch.chdir(cwd)
     capsys.readouterr()
