@@ -257,6 +257,55 @@ def door_starts(eval_dir: str = os.path.join(ROOT, "figures", "door_auxiliary_ev
     )
 
 
+# the door's deployed-policy table: its columns (heading, folder of figures/, run name), the two
+# ablations beside the IBC and naive runs of the EARL campaign they are compared with
+DOOR_COMPARED = (
+    ("IBC w/o bidirectional s1", "door_auxiliary_eval", "SawyerDoor__ibc-no-bidirectional__cpu__s1"),
+    ("IBC w/o auxiliary s1", "door_auxiliary_eval", "SawyerDoor__ibc-no-auxiliary__cpu__s1"),
+    ("IBC s1", "earl_eval", "SawyerDoor__ibc__cpu__s1"),
+    ("IBC s2", "earl_eval", "SawyerDoor__ibc__cpu__s2"),
+    ("naive RL s1", "earl_eval", "SawyerDoor__naive__cpu__s1"),
+)
+LAST = 50_000  # steps: the window of the last row, the one the EARL page compares runs by
+
+
+def door_deployed(figures: str = os.path.join(ROOT, "figures")) -> str:
+    """Per PERIOD steps, each door run's mean evaluation success over the evaluations in (start, end]
+    of the period (the evaluation at step 0 is left out: no policy has trained), and over the last
+    LAST steps it reached; a period the run has not finished is marked with the step it reached."""
+    from benchmarks.logs import read_eval_csv
+
+    runs = [read_eval_csv(os.path.join(figures, folder, name + ".csv")) for _, folder, name in DOOR_COMPARED]
+    periods = max(int(e["step"].max()) for e in runs) // PERIOD + 1
+
+    def cell(e, low, high):
+        steps, success = e["step"].astype(int), e["success_rate"]
+        inside = (steps > low) & (steps <= high)
+        if not inside.any():
+            return "—"
+        mean = f"{success[inside].mean():.2f}"
+        return mean if steps.max() >= high else f"{mean} (to {steps.max() // 1000}k)"
+
+    rows = [
+        f"| {p * PERIOD // 1000}k–{(p + 1) * PERIOD // 1000}k | "
+        + " | ".join(cell(e, p * PERIOD, (p + 1) * PERIOD) for e in runs)
+        + " |"
+        for p in range(periods)
+        if any(e["step"].max() > p * PERIOD for e in runs)
+    ]
+    last = [cell(e, int(e["step"].max()) - LAST, int(e["step"].max())) for e in runs]
+    reached = [f"{int(e['step'].max()) // 1000}k" for e in runs]
+    return "\n".join(
+        [
+            "| steps | " + " | ".join(heading for heading, _, _ in DOOR_COMPARED) + " |",
+            "|---|" + "---|" * len(DOOR_COMPARED),
+            *rows,
+            f"| last {LAST // 1000}k of the run | " + " | ".join(last) + " |",
+            "| the run reached | " + " | ".join(reached) + " |",
+        ]
+    )
+
+
 def fetchpush_probes(probe_dir: str = os.path.join(ROOT, "figures", "fetchpush_eval", "probes")) -> str:
     """What ``benchmarks/probe_attempts.py`` printed for each committed probe of a FetchPush run (its
     attempt_starts.jsonl, named <run>_from_<checkpoint step>.jsonl), recomputed from the file."""
@@ -438,11 +487,11 @@ def fetchpush_blocks() -> dict:
 
 
 def test_door_tables_are_the_committed_data():
-    block = door_starts()
-    assert block in read_page(DOOR_PAGE), (
-        f"docs/{DOOR_PAGE} does not show what the committed csv files give; "
-        f"python tests/test_results_pages.py --write updates it. Computed:\n{block}"
-    )
+    for block in (door_starts(), door_deployed()):
+        assert block in read_page(DOOR_PAGE), (
+            f"docs/{DOOR_PAGE} does not show what the committed csv files give; "
+            f"python tests/test_results_pages.py --write updates it. Computed:\n{block}"
+        )
 
 
 def test_fetchpush_tables_are_the_committed_data():
@@ -487,6 +536,7 @@ def write_pages() -> None:
         replace_block(FETCHPUSH_PAGE, f"<!-- computed: {key} -->", f"<!-- end: {key} -->", block)
     print(f"updated docs/{FETCHPUSH_PAGE}")
     replace_block(DOOR_PAGE, "<!-- computed: starts -->", "<!-- end: starts -->", door_starts())
+    replace_block(DOOR_PAGE, "<!-- computed: deployed -->", "<!-- end: deployed -->", door_deployed())
     print(f"updated docs/{DOOR_PAGE}")
     for page, (options, folder) in GENERATED.items():
         figure = options.split()[1]
