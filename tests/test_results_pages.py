@@ -266,13 +266,13 @@ DOOR_COMPARED = (
     ("IBC s2", "earl_eval", "SawyerDoor__ibc__cpu__s2"),
     ("naive RL s1", "earl_eval", "SawyerDoor__naive__cpu__s1"),
 )
-LAST = 50_000  # steps: the window of the last row, the one the EARL page compares runs by
 
 
 def door_deployed(figures: str = os.path.join(ROOT, "figures")) -> str:
     """Per PERIOD steps, each door run's mean evaluation success over the evaluations in (start, end]
     of the period (the evaluation at step 0 is left out: no policy has trained), and over the last
-    LAST steps it reached; a period the run has not finished is marked with the step it reached."""
+    WINDOW steps it reached (the window the EARL page compares runs by); a period the run has not
+    finished is marked with the step it reached."""
     from benchmarks.logs import read_eval_csv
 
     runs = [read_eval_csv(os.path.join(figures, folder, name + ".csv")) for _, folder, name in DOOR_COMPARED]
@@ -293,14 +293,14 @@ def door_deployed(figures: str = os.path.join(ROOT, "figures")) -> str:
         for p in range(periods)
         if any(e["step"].max() > p * PERIOD for e in runs)
     ]
-    last = [cell(e, int(e["step"].max()) - LAST, int(e["step"].max())) for e in runs]
+    last = [cell(e, int(e["step"].max()) - WINDOW, int(e["step"].max())) for e in runs]
     reached = [f"{int(e['step'].max()) // 1000}k" for e in runs]
     return "\n".join(
         [
             "| steps | " + " | ".join(heading for heading, _, _ in DOOR_COMPARED) + " |",
             "|---|" + "---|" * len(DOOR_COMPARED),
             *rows,
-            f"| last {LAST // 1000}k of the run | " + " | ".join(last) + " |",
+            f"| last {WINDOW // 1000}k of the run | " + " | ".join(last) + " |",
             "| the run reached | " + " | ".join(reached) + " |",
         ]
     )
@@ -486,8 +486,13 @@ def fetchpush_blocks() -> dict:
     )
 
 
+def door_blocks() -> dict:
+    """The door page's computed blocks, by the name of their markers."""
+    return dict(starts=door_starts(), deployed=door_deployed())
+
+
 def test_door_tables_are_the_committed_data():
-    for block in (door_starts(), door_deployed()):
+    for block in door_blocks().values():
         assert block in read_page(DOOR_PAGE), (
             f"docs/{DOOR_PAGE} does not show what the committed csv files give; "
             f"python tests/test_results_pages.py --write updates it. Computed:\n{block}"
@@ -535,8 +540,8 @@ def write_pages() -> None:
     for key, block in fetchpush_blocks().items():
         replace_block(FETCHPUSH_PAGE, f"<!-- computed: {key} -->", f"<!-- end: {key} -->", block)
     print(f"updated docs/{FETCHPUSH_PAGE}")
-    replace_block(DOOR_PAGE, "<!-- computed: starts -->", "<!-- end: starts -->", door_starts())
-    replace_block(DOOR_PAGE, "<!-- computed: deployed -->", "<!-- end: deployed -->", door_deployed())
+    for key, block in door_blocks().items():
+        replace_block(DOOR_PAGE, f"<!-- computed: {key} -->", f"<!-- end: {key} -->", block)
     print(f"updated docs/{DOOR_PAGE}")
     for page, (options, folder) in GENERATED.items():
         figure = options.split()[1]
